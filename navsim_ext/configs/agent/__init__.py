@@ -1,0 +1,1 @@
+"""Agent configs (Hydra group ``agent``)."""
