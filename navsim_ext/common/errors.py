@@ -15,3 +15,17 @@ class MissingDataError(DataError, FileNotFoundError):
 
 class MapUnavailableError(DataError):
     """A scene's ``map_api`` was needed but no map could be resolved for it (see ``navsim_ext.common.maps``)."""
+
+
+class MissingKeyError(DataError, KeyError):
+    """A frame dict (or its ``anns`` / ``cams`` entry) lacks a key the loader reads; a ``KeyError`` as in NAVSIM."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message
+        return str(self.args[0]) if self.args else ""
+
+
+class UnknownTokenError(DataError, KeyError):
+    """A scene token that the loader does not hold (other split, filtered out, or not a current-frame token)."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message
+        return str(self.args[0]) if self.args else ""

@@ -1,0 +1,1 @@
+"""Scene filters (Hydra group ``train_test_split/scene_filter``)."""
