@@ -1,0 +1,1 @@
+"""One pure function module per PDM sub-score (NAVSIM ``PDMScorer._calculate_*``)."""
