@@ -1,7 +1,6 @@
-"""Session-wide test settings: deterministic, single-threaded torch per xdist worker, no GPU."""
+"""Session-wide test settings: single-threaded torch per xdist worker (CUDA tests skip themselves without a GPU)."""
 import os
 
-os.environ.setdefault("CUDA_VISIBLE_DEVICES", "")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
