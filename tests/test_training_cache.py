@@ -86,7 +86,11 @@ def test_killed_write_leaves_no_file_and_keeps_old_one(tmp_path, monkeypatch):
     assert not (tmp_path / "new.gz").exists()
 
 
-@pytest.mark.parametrize("content", [b"not gzip at all", gzip.compress(b"\x80\x04truncated"), gzip.compress(pickle.dumps([1, 2]))])
+@pytest.mark.parametrize(
+    "content",
+    [b"not gzip at all", gzip.compress(b"\x80\x04truncated", mtime=0), gzip.compress(pickle.dumps([1, 2]), mtime=0)],
+    ids=["not_gzip", "truncated_pickle", "not_a_dict"],
+)
 def test_corrupt_file_error_names_the_file(tmp_path, content):
     path = tmp_path / "bad.gz"
     path.write_bytes(content)

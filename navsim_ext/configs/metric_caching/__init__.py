@@ -1,0 +1,1 @@
+"""Hydra config of run_metric_caching."""

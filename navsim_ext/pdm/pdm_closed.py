@@ -1,0 +1,179 @@
+"""PDM-Closed (Dauner et al. 2023) as NAVSIM's metric caching runs it once at t0 (``PDMClosedPlanner``).
+
+Paths: the route centerline and copies shifted by ``lateral_offsets`` (left +). Longitudinal policies: IDM with
+target speed ``fraction x speed limit`` (``fallback_target_velocity`` without one). Each (path, policy) proposal
+is unrolled at 0.1 s against a constant-velocity forecast of the current objects plus red lights on the route
+(``PDMGenerator``: leading object = nearest obstacle ahead inside the path's corridor, re-searched every 2nd
+step), simulated with the LQR + bicycle pseudo-simulator, scored with our scorer (EP normalised over all
+proposals, as ``PDMScorer.score_proposals``), and the best one is unrolled to the full trajectory horizon.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import shapely
+import shapely.ops
+from shapely.geometry import LineString
+
+from navsim_ext.maps.geometry import arc_length, interpolate_pose, offset
+from navsim_ext.pdm.states import STATE_SIZE, StateIndex
+from navsim_ext.pdm.vehicle import PACIFICA
+
+
+@dataclass(frozen=True)
+class IDMParameters:
+    """``BatchIDMPolicy`` arguments of NAVSIM's ``MetricCacheProcessor``."""
+
+    speed_limit_fraction: Tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    fallback_target_velocity: float = 15.0  # [m/s]
+    min_gap_to_lead_agent: float = 1.0  # [m]
+    headway_time: float = 1.5  # [s]
+    accel_max: float = 1.5  # [m/s^2]
+    decel_max: float = 3.0  # [m/s^2]
+    acceleration_exponent: float = 10.0
+
+
+@dataclass(frozen=True)
+class PDMClosedConfig:
+    idm: IDMParameters = field(default_factory=IDMParameters)
+    lateral_offsets: Tuple[float, ...] = (-1.0, 1.0)  # [m], plus the centerline itself
+    proposal_steps: int = 40  # 4 s at 0.1 s (scored)
+    trajectory_steps: int = 50  # 5 s: NAVSIM adds 1 s for the TTC look-ahead
+    dt: float = 0.1
+    leading_agent_update_rate: int = 2
+
+
+def idm_step(progress: np.ndarray, velocity: np.ndarray, lead_progress: np.ndarray, lead_velocity: np.ndarray,
+             lead_rear: np.ndarray, target_velocity: np.ndarray, idm: IDMParameters, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+    """One explicit-Euler IDM step along a path (``BatchIDMPolicy.propagate``); all arrays (B,)."""
+    s_star = (idm.min_gap_to_lead_agent + velocity * idm.headway_time
+              + velocity * (velocity - lead_velocity) / (2.0 * np.sqrt(idm.accel_max * idm.decel_max)))
+    s_alpha = np.maximum(lead_progress - progress - lead_rear, idm.min_gap_to_lead_agent)
+    accel = idm.accel_max * (1.0 - (velocity / target_velocity) ** idm.acceleration_exponent - (s_star / s_alpha) ** 2)
+    accel = np.clip(accel, -idm.decel_max, idm.accel_max)
+    return progress + dt * velocity, velocity + dt * accel
+
+
+@dataclass
+class PlannerWorld:
+    """What PDM-Closed sees at t0: forecast obstacle polygons per 0.1 s step (objects first, then red lights)."""
+
+    obstacle_polygons: np.ndarray  # (T, K) shapely polygons
+    obstacle_tokens: List[str]
+    obstacle_velocity: np.ndarray  # (K, 2) global velocity (0 for static objects and red lights)
+    obstacle_heading: np.ndarray  # (K,)
+    ignored: np.ndarray  # (K,) bool: objects the ego already overlaps at t0 (collided tracks)
+
+
+def _ego_polygon(pose: np.ndarray):
+    from navsim_ext.pdm.official_convert import box_corners
+
+    d = PACIFICA.length / 2.0 - PACIFICA.rear_length
+    cx, cy = pose[0] + d * np.cos(pose[2]), pose[1] + d * np.sin(pose[2])
+    return shapely.polygons(box_corners(cx, cy, pose[2], PACIFICA.length, PACIFICA.width))
+
+
+def unroll(path: np.ndarray, ego_state: np.ndarray, target_velocities: np.ndarray, world: PlannerWorld,
+           config: PDMClosedConfig, steps: int, max_target_velocity: float) -> np.ndarray:
+    """IDM proposals along one path ``(N, 3)`` for each target velocity (B,) -> states ``(B, steps + 1, 11)``."""
+    s_path = arc_length(path[:, :2])
+    line = LineString(path[:, :2])
+    batch = len(target_velocities)
+    progress = np.full(batch, line.project(shapely.Point(ego_state[0], ego_state[1])))
+    velocity = np.full(batch, float(ego_state[StateIndex.VELOCITY_X]))
+    states = np.zeros((batch, steps + 1, STATE_SIZE), dtype=np.float64)
+    states[:, 0, :3] = interpolate_pose(path[:, :2], progress[:1], s_path)[0]
+    corridor_end = progress[0] + abs(max_target_velocity) * config.trajectory_steps * config.dt
+    corridor = shapely.ops.substring(line, progress[0], corridor_end).buffer(PACIFICA.width / 2.0, cap_style="square")
+    # progress, velocity, rear length. NAVSIM searches only every 2nd step and copies the previous row otherwise,
+    # so step 1 sees the all-zero row 0 (a "lead" at progress 0: the first 0.1 s brakes); kept for fidelity
+    lead = np.zeros((batch, 3))
+    for t in range(1, steps + 1):
+        if t % config.leading_agent_update_rate == 0:
+            lead = _leading_agents(t, progress, states[:, t - 1], line, corridor, world)
+        progress, velocity = idm_step(progress, velocity, lead[:, 0], lead[:, 1], lead[:, 2], target_velocities,
+                                      config.idm, config.dt)
+        states[:, t, :3] = interpolate_pose(path[:, :2], progress, s_path)
+        states[:, t, StateIndex.VELOCITY_X] = velocity
+    return states
+
+
+def _leading_agents(t: int, progress: np.ndarray, previous: np.ndarray, line: LineString, corridor,
+                    world: PlannerWorld) -> np.ndarray:
+    frame = min(t, world.obstacle_polygons.shape[0] - 1)
+    lead = np.zeros((len(progress), 3))
+    lead[:, 0] = line.length  # free driving: the path end, half an ego length behind it
+    lead[:, 2] = PACIFICA.length / 2.0
+    candidates = np.flatnonzero(~world.ignored)
+    if len(candidates) == 0:
+        return lead
+    hits = candidates[shapely.intersects(world.obstacle_polygons[frame, candidates], corridor)]
+    if len(hits) == 0:
+        return lead
+    hit_polygons = world.obstacle_polygons[frame, hits]
+    hit_progress = line.project(shapely.centroid(hit_polygons))
+    for b in range(len(progress)):
+        ahead = hit_progress > progress[b]
+        if not ahead.any():
+            continue
+        distances = shapely.distance(_ego_polygon(previous[b, :3]), hit_polygons[ahead])
+        nearest = int(np.argmin(distances))
+        index = hits[ahead][nearest]
+        lead[b] = (progress[b] + distances[nearest], _projected_speed(world, index, previous[b, 2]), 0.0)
+    return lead
+
+
+def _projected_speed(world: PlannerWorld, index: int, ego_heading: float) -> float:
+    """Leading object's speed along the ego heading (``_get_leading_agent_velocity``); 0 for statics/red lights."""
+    vx, vy = world.obstacle_velocity[index]
+    speed = float(np.hypot(vx, vy))
+    return speed * float(np.cos(world.obstacle_heading[index] - ego_heading))
+
+
+def proposal_paths(centerline: np.ndarray, lateral_offsets: Sequence[float]) -> List[np.ndarray]:
+    """Centerline first (index 0), then its parallel copies."""
+    paths = [centerline]
+    for lateral in lateral_offsets:
+        shifted = offset(centerline[:, :2], lateral)
+        paths.append(np.concatenate([shifted, centerline[:, 2:3]], axis=1))
+    return paths
+
+
+def score_planner_proposals(planner_cache, simulated: np.ndarray, config=None) -> np.ndarray:
+    """PDM score of every proposal, EP normalised over all of them (``PDMScorer.score_proposals``), (P,)."""
+    from navsim_ext.pdm import PDMScorerConfig, score_proposals
+    from navsim_ext.pdm.metrics.ego_progress import normalized_progress_v2
+
+    config = config or PDMScorerConfig()
+    sub = score_proposals(planner_cache, simulated, np.zeros(len(simulated), dtype=bool), "v2", config)
+    product = sub["nc"] * sub["dac"] * sub["tlc"] * sub["ddc"]
+    progress = normalized_progress_v2(sub["progress_raw"], product, config.progress_distance_threshold)
+    weights = np.asarray(config.weighted_metrics_array, dtype=np.float64)[:4]  # EC is not part of it
+    weighted = np.stack([progress, sub["ttc"], sub["lk"], sub["hc"]])
+    return product * (weights[:, None] * weighted).sum(axis=0) / weights.sum()
+
+
+def plan(ego_state: np.ndarray, centerline: np.ndarray, speed_limit: Optional[float], world: PlannerWorld,
+         planner_cache, config: Optional[PDMClosedConfig] = None) -> Dict[str, np.ndarray]:
+    """Run PDM-Closed once. Returns ``trajectory`` (51, 11) states at t0 … t0 + 5 s, ``scores`` (P,), ``best``."""
+    from navsim_ext.pdm.simulator import simulate
+
+    config = config or PDMClosedConfig()
+    idm = config.idm
+    if speed_limit is not None and speed_limit > 0:
+        targets = np.asarray(idm.speed_limit_fraction, dtype=np.float64) * float(speed_limit)
+    else:
+        targets = np.full(len(idm.speed_limit_fraction), idm.fallback_target_velocity)
+    paths = proposal_paths(centerline, config.lateral_offsets)
+    proposals = np.concatenate([
+        unroll(path, ego_state, targets, world, config, config.proposal_steps, targets.max()) for path in paths
+    ])  # (len(paths) * len(targets), 41, 11), path-major like PDMProposalManager
+    simulated = simulate(ego_state, proposals, config.dt)
+    scores = score_planner_proposals(planner_cache, simulated)
+    best = int(np.argmax(scores))
+    path = paths[best // len(targets)]
+    full = unroll(path, ego_state, targets[best % len(targets):best % len(targets) + 1], world, config,
+                  config.trajectory_steps, targets.max())[0]
+    return {"trajectory": full, "scores": scores, "best": np.int64(best), "proposals": proposals}
