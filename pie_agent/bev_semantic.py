@@ -1,0 +1,144 @@
+"""BEV semantic map target of navsim's ``TransfuserTargetBuilder`` (pie-reference-facts.md §2.1, §2.3).
+
+Frame ``(H, W)`` (128 x 256 in the paper): row = x / pixel (0 .. bev_radius ahead), column = y / pixel + W / 2
+(-bev_radius .. +bev_radius, left = larger column), pixel = bev_radius / H = 2 bev_radius / W (0.25 m).
+Classes, later ones painted over earlier ones: 0 background, 1 road (LANE + INTERSECTION polygons),
+2 walkways, 3 centre lines (LANE + LANE_CONNECTOR baseline paths, 0.5 m wide), 4 static objects, 5 vehicles,
+6 pedestrians (boxes of the current frame's annotations). The map is ours (``navsim_ext.maps``) or nuPlan's.
+"""
+from __future__ import annotations
+
+from typing import Iterable, List, Sequence, Tuple
+
+import cv2
+import numpy as np
+
+from navsim_ext.maps.queries import VectorMapAPI
+
+ROAD, WALKWAY, CENTERLINE, STATIC_OBJECT, VEHICLE, PEDESTRIAN = 1, 2, 3, 4, 5, 6
+BEV_CLASS_NAMES = ("background", "road", "walkway", "centerline", "static_object", "vehicle", "pedestrian")
+MAP_POLYGON_CLASSES = ((ROAD, ("LANE", "INTERSECTION")), (WALKWAY, ("WALKWAYS",)))
+MAP_LINE_CLASSES = ((CENTERLINE, ("LANE", "LANE_CONNECTOR")),)
+BOX_CLASSES = (
+    (STATIC_OBJECT, ("czone_sign", "barrier", "traffic_cone", "generic_object")),
+    (VEHICLE, ("vehicle",)),
+    (PEDESTRIAN, ("pedestrian",)),
+)
+CENTERLINE_WIDTH_M = 0.5  # Transfuser: 2 px at 0.25 m
+
+
+def global_to_ego(xy: np.ndarray, ego_pose: Sequence[float]) -> np.ndarray:
+    """(N, 2) global points -> the frame of ``ego_pose`` = (x, y, heading)."""
+    c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
+    d = np.asarray(xy, dtype=np.float64) - np.asarray(ego_pose[:2], dtype=np.float64)
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+
+def ego_to_pixel(xy: np.ndarray, frame: Tuple[int, int], radius: float) -> np.ndarray:
+    """(N, 2) ego metres -> (N, 2) int32 cv2 points (column, row) of the BEV frame ``(H, W)``."""
+    height, width = frame
+    row = xy[:, 0] * (height / radius)
+    column = xy[:, 1] * (width / (2.0 * radius)) + width / 2.0
+    return np.floor(np.stack([column, row], axis=1)).astype(np.int32)
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(N, >=7) [x, y, z, length, width, height, heading] -> (N, 4, 2) corner xy."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    unit = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+    lx = unit[None, :, 0] * boxes[:, 3:4]
+    ly = unit[None, :, 1] * boxes[:, 4:5]
+    return np.stack([boxes[:, :1] + c[:, None] * lx - s[:, None] * ly,
+                     boxes[:, 1:2] + s[:, None] * lx + c[:, None] * ly], axis=-1)
+
+
+def _rings(geometry) -> List[np.ndarray]:
+    """Exterior rings of a shapely Polygon / MultiPolygon as (K, 2) arrays."""
+    parts = getattr(geometry, "geoms", [geometry])
+    return [np.asarray(part.exterior.coords)[:, :2] for part in parts if not part.is_empty]
+
+
+class MapGeometryAdapter:
+    """Uniform access to polygons and baseline paths for our ``VectorMapAPI`` and nuPlan's ``AbstractMap``."""
+
+    def __init__(self, map_api):
+        self.map_api = map_api
+        self.is_vector_map = isinstance(map_api, VectorMapAPI)
+
+    def _layer(self, name: str):
+        if self.is_vector_map:
+            return name
+        from nuplan.common.maps.maps_datatypes import SemanticMapLayer
+
+        return SemanticMapLayer[name]
+
+    def proximal(self, xy: Sequence[float], radius: float, layers: Iterable[str]) -> dict:
+        layers = list(layers)
+        if self.is_vector_map:
+            return self.map_api.get_proximal_map_objects(xy, radius, layers)
+        from nuplan.common.actor_state.state_representation import Point2D
+
+        found = self.map_api.get_proximal_map_objects(Point2D(float(xy[0]), float(xy[1])), radius,
+                                                      [self._layer(n) for n in layers])
+        return {name: found[self._layer(name)] for name in layers}
+
+    def polygon_rings(self, obj) -> List[np.ndarray]:
+        geometry = self.map_api.polygon(obj) if self.is_vector_map else obj.polygon
+        return _rings(geometry)
+
+    def baseline(self, obj) -> np.ndarray:
+        path = obj.baseline_path
+        line = getattr(path, "linestring", path)  # nuPlan: PolylineMapObject.linestring; ours: a LineString
+        return np.asarray(line.coords)[:, :2]
+
+
+def rasterize_map(map_api, ego_pose: Sequence[float], frame: Tuple[int, int], radius: float) -> np.ndarray:
+    """(H, W) int64 class map of the map layers around the global ``ego_pose`` (classes 1..3)."""
+    canvas = np.zeros(frame, dtype=np.int64)
+    adapter = MapGeometryAdapter(map_api)
+    thickness = max(1, int(round(CENTERLINE_WIDTH_M * frame[0] / radius)))
+    all_layers = {n for _, names in MAP_POLYGON_CLASSES + MAP_LINE_CLASSES for n in names}
+    found = adapter.proximal(ego_pose[:2], radius, sorted(all_layers))
+    for label, layers in MAP_POLYGON_CLASSES:
+        mask = np.zeros(frame, dtype=np.uint8)
+        for layer in layers:
+            for obj in found[layer]:
+                for ring in adapter.polygon_rings(obj):
+                    cv2.fillPoly(mask, [ego_to_pixel(global_to_ego(ring, ego_pose), frame, radius)], 1)
+        canvas[mask > 0] = label
+    for label, layers in MAP_LINE_CLASSES:
+        mask = np.zeros(frame, dtype=np.uint8)
+        for layer in layers:
+            for obj in found[layer]:
+                points = ego_to_pixel(global_to_ego(adapter.baseline(obj), ego_pose), frame, radius)
+                cv2.polylines(mask, [points], isClosed=False, color=1, thickness=thickness)
+        canvas[mask > 0] = label
+    return canvas
+
+
+def rasterize_boxes(canvas: np.ndarray, boxes: np.ndarray, names: Sequence[str], radius: float) -> np.ndarray:
+    """Paint ego-frame annotation boxes (N, 7) into ``canvas`` (H, W) by class (4 static, 5 vehicle, 6 pedestrian)."""
+    names = np.asarray([str(n) for n in names])
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    for label, classes in BOX_CLASSES:
+        selected = np.isin(names, classes) if len(names) else np.zeros(0, dtype=bool)
+        if not selected.any():
+            continue
+        mask = np.zeros(canvas.shape, dtype=np.uint8)
+        for corners in box_corners(boxes[selected]):
+            cv2.fillPoly(mask, [ego_to_pixel(corners, canvas.shape, radius)], 1)
+        canvas[mask > 0] = label
+    return canvas
+
+
+def bev_semantic_map(map_api, ego_pose: Sequence[float], boxes: np.ndarray, names: Sequence[str],
+                     frame: Tuple[int, int], radius: float) -> np.ndarray:
+    """The full (H, W) int64 target: map classes (if ``map_api`` is not None) then annotation boxes."""
+    canvas = rasterize_map(map_api, ego_pose, frame, radius) if map_api is not None \
+        else np.zeros(frame, dtype=np.int64)
+    return rasterize_boxes(canvas, boxes, names, radius)
+
+
+__all__ = ["bev_semantic_map", "rasterize_map", "rasterize_boxes", "ego_to_pixel", "global_to_ego", "box_corners",
+           "MapGeometryAdapter", "BEV_CLASS_NAMES"]

@@ -1,0 +1,257 @@
+"""PIEConfig: every architecture size, ablation switch and loss weight of the PIE planner in one dataclass.
+
+Presets: :meth:`PIEConfig.paper` (the paper's 68.5M model), :meth:`PIEConfig.small` (CPU-trainable),
+:meth:`PIEConfig.tiny` (unit tests / smoke runs), and the two baselines PIE extends,
+:meth:`PIEConfig.diffusiondrive` and :meth:`PIEConfig.transfuser` (same code with the PIE blocks switched off).
+Defaults follow navsim's ``TransfuserConfig`` and DiffusionDrive's config (see docs/pie_model.md).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from typing import Any, Dict, Optional
+
+_RESNETS = ("resnet18", "resnet34")
+
+
+@dataclass
+class PIEConfig:
+    # ---- inputs (must match the feature builder) ----
+    camera_height: int = 256
+    camera_width: int = 1024
+    lidar_resolution: int = 256  # square BEV histogram of the LiDAR points
+    bev_radius: float = 32.0  # metres covered by the LiDAR BEV on each side of the ego (64 m x 64 m)
+    status_dim: int = 8  # command one-hot (4) + velocity (2) + acceleration (2)
+    num_poses: int = 8  # 4 s at 2 Hz
+
+    # ---- backbone (Transfuser) ----
+    image_architecture: str = "resnet34"
+    lidar_architecture: str = "resnet34"
+    backbone_width: int = 64  # width of ResNet stage 1; stages are width x (1, 2, 4, 8)
+    image_pretrained_path: Optional[str] = None  # torchvision-format state dict (.pth), loaded if set
+    lidar_pretrained_path: Optional[str] = None
+    img_vert_anchors: int = 8
+    img_horz_anchors: int = 32
+    lidar_vert_anchors: int = 8
+    lidar_horz_anchors: int = 8
+    bev_features_channels: int = 64
+    bev_upsample_factor: int = 2
+    bev_down_sample_factor: int = 4
+
+    # ---- GPT fusion (Transfuser; used when use_bdm=False) ----
+    gpt_n_layer: int = 2
+    gpt_n_head: int = 4
+    gpt_block_exp: int = 4
+    gpt_embd_pdrop: float = 0.1
+    gpt_attn_pdrop: float = 0.1
+    gpt_resid_pdrop: float = 0.1
+
+    # ---- Bidirectional Mamba Fusion (paper Sec. III-A) ----
+    use_bdm: bool = True
+    bdm_layers: int = 2  # Mamba-2 layers per branch
+    bdm_order: str = "+-"  # "+-": LiDAR-centric + image-centric; "++": both LiDAR-centric
+    mamba_d_state: int = 128
+    mamba_d_conv: int = 4
+    mamba_expand: int = 2
+    mamba_headdim: int = 64
+    mamba_chunk_size: int = 64
+
+    # ---- decoder (Transfuser decoder / Reasoning-Enhanced Decoder, Sec. III-B) ----
+    d_model: int = 256
+    d_ffn: int = 1024
+    num_heads: int = 8
+    num_decoder_layers: int = 3
+    decoder_dropout: float = 0.0
+    num_bounding_boxes: int = 30
+    use_red: bool = True
+    red_mamba_expand: int = 2
+    red_mamba_d_state: int = 128
+    red_mamba_headdim: int = 64
+    num_experts: int = 3
+    moe_hidden_dim: int = 768
+    top_k: int = 2
+
+    # ---- action-motion interaction (Sec. III-C) ----
+    use_velocity_head: bool = True  # second cross-attention stage + per-agent velocity head
+    use_ami: bool = True
+    ami_shared: bool = True  # one cross-attention used twice (paper) vs two separate ones
+    use_anchor_selection: bool = True  # three anchor sets chosen by the A-Head; off = one DiffusionDrive set
+    anchor_path: Optional[str] = None  # .npz with left/straight/right (or .npy (20, 8, 2) single set)
+    num_anchors: int = 20
+    train_anchor_source: str = "command"  # which set is diffused in training: "command" | "action_head"
+
+    # ---- trajectory head ----
+    diffusion_head: bool = True  # off = Transfuser MLP head
+    diffusion_layers: int = 2
+    diffusion_dropout: float = 0.1  # DiffusionDrive's fixed dropout inside its decoder layers
+    num_train_timesteps: int = 1000
+    train_max_timestep: int = 50  # truncated: t ~ U{0, ..., 49}
+    inference_start_timestep: int = 8
+    inference_steps: int = 2
+    inference_step_ratio: int = 10  # denoising timesteps (steps-1)*ratio ... 0  -> [10, 0]
+
+    # ---- loss weights ----
+    trajectory_weight: float = 12.0  # diffusion: x sum over layers of (cls_w*focal + reg_w*L1); MLP head: x L1
+    trajectory_cls_weight: float = 10.0
+    trajectory_reg_weight: float = 8.0
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    agent_class_weight: float = 10.0
+    agent_box_weight: float = 1.0
+    bev_semantic_weight: float = 14.0
+    num_bev_classes: int = 7
+    bev_semantic_height: int = 128
+    bev_semantic_width: int = 256
+    velocity_weight: float = 1.0  # lambda_v (not given in the paper)
+    action_weight: float = 1.0  # lambda_a (not given in the paper)
+    moe_aux_weight: float = 1.0  # multiplies the MoE block's own (already 1e-2-scaled) balancing loss
+
+    # ---- optimiser (paper Sec. IV-A) ----
+    lr: float = 2e-4
+    weight_decay: float = 0.01
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> None:
+        """Raise ValueError naming the offending field when the configuration cannot build a model."""
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f"PIEConfig.{name}={getattr(self, name)!r}: {why}")
+
+        for name in ("image_architecture", "lidar_architecture"):
+            if getattr(self, name) not in _RESNETS:
+                bad(name, f"must be one of {_RESNETS}")
+        if self.bdm_order not in ("+-", "++"):
+            bad("bdm_order", 'must be "+-" or "++"')
+        if self.train_anchor_source not in ("command", "action_head"):
+            bad("train_anchor_source", 'must be "command" or "action_head"')
+        for name in ("camera_height", "camera_width", "lidar_resolution"):
+            if getattr(self, name) % 32 != 0 or getattr(self, name) <= 0:
+                bad(name, "must be a positive multiple of 32 (ResNet stride)")
+        if self.d_model % self.num_heads != 0:
+            bad("d_model", f"must be divisible by num_heads={self.num_heads}")
+        if self.backbone_width % self.gpt_n_head != 0:
+            bad("backbone_width", f"must be divisible by gpt_n_head={self.gpt_n_head}")
+        if not 1 <= self.top_k <= self.num_experts:
+            bad("top_k", f"must be in [1, num_experts={self.num_experts}]")
+        for name in ("bdm_layers", "num_decoder_layers", "diffusion_layers", "num_anchors", "num_experts",
+                     "inference_steps", "num_bounding_boxes", "moe_hidden_dim"):
+            if getattr(self, name) < 1:
+                bad(name, "must be >= 1")
+        if not 0 < self.train_max_timestep <= self.num_train_timesteps:
+            bad("train_max_timestep", "must be in (0, num_train_timesteps]")
+        top = (self.inference_steps - 1) * self.inference_step_ratio
+        if not 0 <= self.inference_start_timestep < self.num_train_timesteps or top >= self.num_train_timesteps:
+            bad("inference_start_timestep", "timesteps must lie inside the schedule")
+        if self.anchor_path is not None and not isinstance(self.anchor_path, str):
+            bad("anchor_path", "must be a path string or None")
+
+    # --------------------------------------------------------- derived flags
+    @property
+    def use_action_head(self) -> bool:
+        """The A-Head exists when anchors are selected by it or AMI consumes the action feature."""
+        return self.use_anchor_selection or self.use_ami
+
+    @property
+    def use_second_stage(self) -> bool:
+        """Encoder self-attention + second cross-attention per decoder layer (the velocity/motion features)."""
+        return self.use_velocity_head or self.use_ami
+
+    @property
+    def bev_semantic_frame(self):
+        return (self.bev_semantic_height, self.bev_semantic_width)
+
+    # ------------------------------------------------------------- presets
+    @classmethod
+    def paper(cls, **overrides: Any) -> "PIEConfig":
+        """The paper's model (68.5M parameters in Table III): DD + BDM + RED + AMI + anchor selection."""
+        return cls(**overrides)
+
+    @classmethod
+    def diffusiondrive(cls, **overrides: Any) -> "PIEConfig":
+        """DiffusionDrive (60.72M): GPT fusion, plain decoder, one anchor set, truncated diffusion head."""
+        base = dict(use_bdm=False, use_red=False, use_velocity_head=False, use_ami=False,
+                    use_anchor_selection=False, diffusion_head=True)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def transfuser(cls, **overrides: Any) -> "PIEConfig":
+        """navsim's Transfuser (55,970,149 parameters): DiffusionDrive mode with the MLP head and its weights."""
+        base = dict(diffusion_head=False, trajectory_weight=10.0, bev_semantic_weight=10.0)
+        base.update(overrides)
+        return cls.diffusiondrive(**base)
+
+    @classmethod
+    def small(cls, **overrides: Any) -> "PIEConfig":
+        """Every PIE block at CPU-trainable size: 128x512 camera, ResNet-18 at half width, d_model 128."""
+        base = dict(
+            camera_height=128, camera_width=512, image_architecture="resnet18", lidar_architecture="resnet18",
+            backbone_width=32, img_vert_anchors=4, img_horz_anchors=16, lidar_vert_anchors=4,
+            lidar_horz_anchors=4, bev_features_channels=32, mamba_d_state=64, mamba_headdim=32,
+            d_model=128, d_ffn=512, num_heads=4, red_mamba_d_state=64, red_mamba_headdim=32,
+            moe_hidden_dim=384,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def tiny(cls, **overrides: Any) -> "PIEConfig":
+        """Smallest model that still runs every block (unit tests): 64x256 camera, 64x64 LiDAR, d_model 32."""
+        base = dict(
+            camera_height=64, camera_width=256, lidar_resolution=64, image_architecture="resnet18",
+            lidar_architecture="resnet18", backbone_width=8, img_vert_anchors=2, img_horz_anchors=8,
+            lidar_vert_anchors=2, lidar_horz_anchors=2, bev_features_channels=8, gpt_n_head=2,
+            mamba_d_state=16, mamba_headdim=8, mamba_chunk_size=16, d_model=32, d_ffn=64, num_heads=2,
+            num_decoder_layers=2, red_mamba_d_state=16, red_mamba_headdim=16, moe_hidden_dim=48,
+            num_bounding_boxes=6, bev_semantic_height=16, bev_semantic_width=32,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    # ----------------------------------------------------------- (de)serialise
+    def to_dict(self) -> Dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Dict[str, Any], source: str = "<dict>") -> "PIEConfig":
+        """Build from a mapping. An optional ``preset`` key (paper|small|tiny|diffusiondrive|transfuser)
+        picks the starting point; the other keys override it. Unknown keys raise ValueError."""
+        if not isinstance(values, dict):
+            raise ValueError(f"{source}: expected a mapping of PIEConfig fields, got {type(values).__name__}")
+        values = dict(values)
+        preset = values.pop("preset", "paper")
+        presets = {"paper": cls.paper, "small": cls.small, "tiny": cls.tiny,
+                   "diffusiondrive": cls.diffusiondrive, "transfuser": cls.transfuser}
+        if preset not in presets:
+            raise ValueError(f"{source}: unknown preset {preset!r}; choose one of {sorted(presets)}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown PIEConfig field(s) {unknown}")
+        try:
+            return presets[preset](**values)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{source}: {err}") from err
+
+    @classmethod
+    def from_yaml(cls, path: str) -> "PIEConfig":
+        """Load a YAML file holding a mapping of fields (optionally ``preset: small``)."""
+        import yaml
+
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"PIE config file not found: {path}")
+        with open(path, "r", encoding="utf-8") as handle:
+            values = yaml.safe_load(handle) or {}
+        return cls.from_dict(values, source=path)
+
+    def to_yaml(self, path: str) -> None:
+        import yaml
+
+        with open(path, "w", encoding="utf-8") as handle:
+            yaml.safe_dump(self.to_dict(), handle, sort_keys=False)
+
+
+__all__ = ["PIEConfig"]

@@ -1,0 +1,106 @@
+"""PIE feature builder: the inputs of navsim's ``TransfuserFeatureBuilder`` (pie-reference-facts.md §2.2).
+
+``camera_feature`` (3, H, W) float32 in [0, 1]: current ``cam_l0``/``cam_f0``/``cam_r0`` with Transfuser's crops
+(top/bottom 28 of 1080 rows; left/right 416 of 1920 columns of the side cameras, same fractions for other image
+sizes), stitched left to right and resized to ``config.camera_height x config.camera_width`` (256 x 1024 in the
+paper), no mean/std normalisation. ``lidar_feature`` (1, R, R) float32: 2-D histogram of the current points with
+0.2 < z < 100 m over x (rows) and y (columns) in [-bev_radius, bev_radius], counts clipped at 5, divided by 5.
+``status_feature`` (8,) float32: driving command one-hot (4), velocity (2), acceleration (2).
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import cv2
+import numpy as np
+import torch
+
+from navsim_ext.compat import AbstractFeatureBuilder, AgentInput
+from pie_agent.config import PIEConfig
+
+CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched strip
+# Transfuser's crops of 1920x1080 images, as fractions so other image sizes are cropped alike.
+CROP_ROWS_FRACTION = 28.0 / 1080.0
+CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
+LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
+LIDAR_HIST_MAX_PER_PIXEL = 5
+
+
+def crop_transfuser(image: np.ndarray, side_camera: bool) -> np.ndarray:
+    """(H, W, 3) uint8 -> Transfuser crop: rows 28/1080 off top and bottom, side cameras also 416/1920 columns."""
+    height, width = image.shape[:2]
+    rows = int(round(height * CROP_ROWS_FRACTION))
+    columns = int(round(width * CROP_SIDE_COLUMNS_FRACTION)) if side_camera else 0
+    return image[rows:height - rows, columns:width - columns]
+
+
+def stitch_cameras(left: np.ndarray, front: np.ndarray, right: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Three (H_i, W_i, 3) uint8 images -> (3, height, width) float32 in [0, 1] (cropped, concatenated, resized)."""
+    crops = [crop_transfuser(left, True), crop_transfuser(front, False), crop_transfuser(right, True)]
+    common_height = crops[1].shape[0]
+    crops = [c if c.shape[0] == common_height else
+             cv2.resize(c, (max(1, int(round(c.shape[1] * common_height / c.shape[0]))), common_height))
+             for c in crops]
+    strip = np.concatenate(crops, axis=1)
+    resized = cv2.resize(strip, (width, height), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(resized.transpose(2, 0, 1), dtype=np.float32) / 255.0
+
+
+def lidar_bev_histogram(points: np.ndarray, resolution: int, radius: float) -> np.ndarray:
+    """(>=3, N) ego-frame cloud -> (1, resolution, resolution) float32; rows = x bins, columns = y bins."""
+    xyz = np.asarray(points, dtype=np.float64)[:3].T
+    keep = (xyz[:, 2] < LIDAR_MAX_HEIGHT) & (xyz[:, 2] > LIDAR_MIN_HEIGHT)
+    edges = np.linspace(-radius, radius, resolution + 1)
+    hist, _, _ = np.histogram2d(xyz[keep, 0], xyz[keep, 1], bins=(edges, edges))
+    hist = np.minimum(hist, LIDAR_HIST_MAX_PER_PIXEL) / LIDAR_HIST_MAX_PER_PIXEL
+    return hist[None].astype(np.float32)
+
+
+def status_vector(ego_status) -> np.ndarray:
+    """EgoStatus -> (8,) float32 = [driving_command (4), ego_velocity (2), ego_acceleration (2)]."""
+    return np.concatenate([
+        np.asarray(ego_status.driving_command, dtype=np.float32).reshape(4),
+        np.asarray(ego_status.ego_velocity, dtype=np.float32).reshape(-1)[:2],
+        np.asarray(ego_status.ego_acceleration, dtype=np.float32).reshape(-1)[:2],
+    ])
+
+
+def _image(agent_input: AgentInput, name: str) -> np.ndarray:
+    camera = getattr(agent_input.cameras[-1], name, None)
+    image = None if camera is None else camera.image
+    if image is None:
+        raise ValueError(f"PIE feature builder: the current frame has no {name} image; the agent's "
+                         "get_sensor_config() must request cam_f0/cam_l0/cam_r0 at the current frame")
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"PIE feature builder: {name} image has shape {image.shape}, expected (H, W, 3)")
+    return image
+
+
+class PIEFeatureBuilder(AbstractFeatureBuilder):
+    """``AgentInput`` -> ``{camera_feature, lidar_feature, status_feature}`` sized by a :class:`PIEConfig`."""
+
+    def __init__(self, config: Optional[PIEConfig] = None):
+        self._config = PIEConfig.paper() if config is None else config
+
+    def get_unique_name(self) -> str:
+        # The sizes are in the name so caches of different presets never mix (the cache key is only this name).
+        c = self._config
+        return f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
+
+    def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
+        c = self._config
+        left, front, right = (_image(agent_input, name) for name in CAMERA_ORDER)
+        lidar = agent_input.lidars[-1]
+        if lidar is None or getattr(lidar, "lidar_pc", None) is None:
+            raise ValueError("PIE feature builder: the current frame has no lidar_pc; the agent's "
+                             "get_sensor_config() must request lidar_pc at the current frame")
+        return {
+            "camera_feature": torch.from_numpy(stitch_cameras(left, front, right, c.camera_height, c.camera_width)),
+            "lidar_feature": torch.from_numpy(lidar_bev_histogram(lidar.lidar_pc, c.lidar_resolution, c.bev_radius)),
+            "status_feature": torch.from_numpy(status_vector(agent_input.ego_statuses[-1])),
+        }
+
+
+__all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "status_vector",
+           "CAMERA_ORDER"]

@@ -1,0 +1,157 @@
+"""PIEModel: the whole PIE planner (paper Fig. 1) -- backbone with BDM fusion, RED decoder, perception and
+auxiliary heads, action-driven anchor selection, Action-Motion Interaction and the truncated-diffusion head.
+
+``forward(features, targets=None)`` works with a stock NAVSIM Lightning module (features only): the diffusion
+noise does not depend on the targets, so it is drawn here and every layer's output is returned for the loss.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Union
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pie_agent.config import PIEConfig
+from pie_agent.model.ami import ActionMotionInteraction
+from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
+from pie_agent.model.backbone import TransfuserBackbone
+from pie_agent.model.diffusion_head import TruncatedDiffusionHead
+from pie_agent.model.heads import ActionHead, AgentHead, BEVSemanticHead, VelocityHead
+from pie_agent.model.mlp_head import TrajectoryMLPHead
+from pie_agent.model.moe import moe_aux_loss
+from pie_agent.model.red import PlanningDecoder
+
+FEATURE_KEYS = ("camera_feature", "lidar_feature", "status_feature")
+
+
+class PIEModel(nn.Module):
+    """features {camera_feature (B,3,H,W), lidar_feature (B,1,R,R), status_feature (B,8)} -> prediction dict."""
+
+    def __init__(self, config: Union[PIEConfig, Dict[str, Any], None] = None) -> None:
+        super().__init__()
+        if config is None:
+            config = PIEConfig.paper()
+        elif isinstance(config, dict):  # e.g. a Hydra mapping with an optional "preset" key
+            config = PIEConfig.from_dict(config)
+        elif not isinstance(config, PIEConfig):
+            raise TypeError(f"PIEModel: config must be a PIEConfig or a mapping, got {type(config).__name__}")
+        config.validate()
+        self.config = config
+        d = config.d_model
+        self.backbone = TransfuserBackbone(config)
+        self.num_bev_tokens = (config.lidar_resolution // 32) ** 2
+        self.bev_downscale = nn.Conv2d(self.backbone.fused_channels, d, 1)
+        self.status_encoding = nn.Linear(config.status_dim, d)
+        self.keyval_embedding = nn.Embedding(self.num_bev_tokens + 1, d)
+        # Query layout: [trajectory, (action), agent_1 .. agent_N].
+        self.num_planning_queries = 2 if config.use_action_head else 1
+        self.query_embedding = nn.Embedding(self.num_planning_queries + config.num_bounding_boxes, d)
+        self.decoder = PlanningDecoder(config)
+        self.agent_head = AgentHead(d, config.d_ffn, config.bev_radius)
+        self.bev_semantic_head = BEVSemanticHead(config.bev_features_channels, config.num_bev_classes,
+                                                 config.bev_semantic_frame)
+        self.velocity_head = VelocityHead(d, config.d_ffn) if config.use_velocity_head else None
+        self.action_head = ActionHead(d, config.d_ffn) if config.use_action_head else None
+        self.ami = ActionMotionInteraction(d, config.num_heads, config.ami_shared, config.decoder_dropout) \
+            if config.use_ami else None
+        if config.diffusion_head:
+            # DiffusionDrive's planning BEV: upsampled BEV tokens ++ FPN map -> per-pixel Linear/ReLU/LayerNorm.
+            self.bev_proj = nn.Sequential(nn.Linear(d + config.bev_features_channels, d), nn.ReLU(inplace=True),
+                                          nn.LayerNorm(d))
+            self.anchor_bank = AnchorBank(load_anchor_sets(config.anchor_path, config.use_anchor_selection,
+                                                           config.num_anchors, config.num_poses))
+            self.trajectory_head: nn.Module = TruncatedDiffusionHead(
+                d, config.d_ffn, config.num_heads, config.num_poses, config.diffusion_layers,
+                config.num_train_timesteps, config.train_max_timestep, config.inference_start_timestep,
+                config.inference_steps, config.inference_step_ratio, config.decoder_dropout, config.bev_radius,
+                config.diffusion_dropout)
+        else:
+            self.trajectory_head = TrajectoryMLPHead(d, config.d_ffn, config.num_poses)
+
+    # ------------------------------------------------------------------ inputs
+    def _check_features(self, features: Dict[str, torch.Tensor]) -> None:
+        missing = [k for k in FEATURE_KEYS if k not in features]
+        if missing:
+            raise KeyError(f"PIEModel: feature dict lacks {missing} (has {sorted(features)})")
+        c = self.config
+        cam, lid, status = (features[k] for k in FEATURE_KEYS)
+        if cam.dim() != 4 or cam.shape[1] != 3:
+            raise ValueError(f"PIEModel: camera_feature must be (B, 3, H, W), got {tuple(cam.shape)}")
+        if tuple(lid.shape[1:]) != (1, c.lidar_resolution, c.lidar_resolution):
+            raise ValueError(f"PIEModel: lidar_feature must be (B, 1, {c.lidar_resolution}, {c.lidar_resolution}) "
+                             f"(config.lidar_resolution), got {tuple(lid.shape)}")
+        if status.dim() != 2 or status.shape[1] != c.status_dim:
+            raise ValueError(f"PIEModel: status_feature must be (B, {c.status_dim}), got {tuple(status.shape)}")
+        if not (cam.shape[0] == lid.shape[0] == status.shape[0]):
+            raise ValueError("PIEModel: camera/lidar/status batch sizes differ: "
+                             f"{cam.shape[0]}/{lid.shape[0]}/{status.shape[0]}")
+
+    def _planning_bev(self, bev_tokens: torch.Tensor, bev_feature: torch.Tensor) -> torch.Tensor:
+        """bev_tokens (B, T, D) on the fused grid + FPN map (B, C, h, w) -> (B, D, h, w)."""
+        b, t, d = bev_tokens.shape
+        side = int(round(t ** 0.5))
+        grid = bev_tokens.transpose(1, 2).reshape(b, d, side, side)
+        grid = F.interpolate(grid, size=bev_feature.shape[2:], mode="bilinear", align_corners=False)
+        stacked = torch.cat([grid, bev_feature], dim=1).flatten(2).transpose(1, 2)
+        return self.bev_proj(stacked).transpose(1, 2).reshape(b, d, *bev_feature.shape[2:])
+
+    def _anchor_action(self, status: torch.Tensor, action_logits: Optional[torch.Tensor]) -> torch.Tensor:
+        """Which anchor set each sample diffuses: the GT command in training (when configured and known),
+        otherwise the A-Head's argmax (the paper's inference rule)."""
+        predicted = action_logits.argmax(-1) if action_logits is not None else torch.ones_like(status[:, 0]).long()
+        if self.training and self.config.train_anchor_source == "command":
+            command = command_to_action(status)
+            return torch.where(command >= 0, command, predicted)
+        return predicted
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, features: Dict[str, torch.Tensor],
+                targets: Optional[Dict[str, torch.Tensor]] = None) -> Dict[str, torch.Tensor]:
+        """``targets`` is accepted for DiffusionDrive-style callers and not used (see module docstring)."""
+        self._check_features(features)
+        camera, lidar, status = (features[k].float() for k in FEATURE_KEYS)
+        b, c = camera.shape[0], self.config
+        bev_feature, fused = self.backbone(camera, lidar)
+        bev_tokens = self.bev_downscale(fused).flatten(2).transpose(1, 2)
+        if bev_tokens.shape[1] != self.num_bev_tokens:
+            raise ValueError(f"PIEModel: backbone produced {bev_tokens.shape[1]} BEV tokens, expected "
+                             f"{self.num_bev_tokens}")
+        keyval = torch.cat([bev_tokens, self.status_encoding(status).unsqueeze(1)], dim=1)
+        keyval = keyval + self.keyval_embedding.weight.unsqueeze(0)
+        queries = self.query_embedding.weight.unsqueeze(0).expand(b, -1, -1)
+        decoded = self.decoder(queries, keyval)
+        out, n_plan = decoded["output"], self.num_planning_queries
+        trajectory_query, agent_features = out[:, :1], out[:, n_plan:]
+
+        pred: Dict[str, torch.Tensor] = dict(self.agent_head(decoded["box_features"][:, n_plan:]))
+        pred["bev_semantic_map"] = self.bev_semantic_head(bev_feature)
+        if self.velocity_head is not None:
+            pred["agent_velocities"] = self.velocity_head(agent_features)
+        action_logits = None
+        if self.action_head is not None:
+            action_feature = out[:, 1:2]
+            action_logits = self.action_head(action_feature[:, 0])
+            pred["action_logits"] = action_logits
+
+        refine = None
+        if self.ami is not None:
+            def refine(q: torch.Tensor) -> torch.Tensor:
+                return self.ami(q, action_feature, agent_features)
+
+        if c.diffusion_head:
+            action_index = self._anchor_action(status, action_logits)
+            anchors = self.anchor_bank.select(action_index)
+            planning_bev = self._planning_bev(keyval[:, :-1], bev_feature)
+            pred.update(self.trajectory_head(anchors, planning_bev, agent_features, trajectory_query, refine))
+            pred["anchors"] = anchors
+            pred["anchor_set"] = action_index
+        else:
+            query = trajectory_query if refine is None else refine(trajectory_query)
+            pred["trajectory"] = self.trajectory_head(query[:, 0])
+        pred["moe_aux_loss"] = moe_aux_loss(self.decoder).to(camera.device) if c.use_red \
+            else camera.new_zeros(())
+        return pred
+
+
+__all__ = ["PIEModel", "FEATURE_KEYS"]
