@@ -79,14 +79,18 @@ def test_red_layer_and_velocity_stage_shapes():
 
 def test_red_scan_lets_planning_query_read_agents():
     # The first query (trajectory) must depend on the later agent queries, the last agent query not on the first.
+    torch.manual_seed(0)
     red = REDLayer(32, 2, num_experts=3, moe_hidden_dim=48, top_k=2, mamba_d_state=16, mamba_headdim=16).eval()
     red.cross_attention.out_proj.weight.data.zero_()  # isolate the Mamba/MoE path
     red.cross_attention.out_proj.bias.data.zero_()
+    # A plain .sum() of a LayerNorm output (unit gain, zero bias) is constant, so its gradient is zero whatever
+    # the dependence: read the output through a fixed random projection instead.
+    probe = torch.randn(32)
     q = torch.rand(1, 6, 32, requires_grad=True)
-    red(q, torch.rand(1, 3, 32))[0, 0].sum().backward()
-    assert q.grad[0, 5].abs().sum() > 0
+    (red(q, torch.rand(1, 3, 32))[0, 0] * probe).sum().backward()
+    assert q.grad[0, 5].abs().sum() > 1e-6
     q.grad = None
-    red(q, torch.rand(1, 3, 32))[0, 5].sum().backward()
+    (red(q, torch.rand(1, 3, 32))[0, 5] * probe).sum().backward()
     assert q.grad[0, 0].abs().sum() == 0
 
 
