@@ -57,4 +57,4 @@ def make_static(track_id: int, name: str, role: str, pose, rng: np.random.Genera
 def make_ego(path, s: float, v: float) -> Agent:
     return Agent(0, "ego", EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT, "idm", "ego", path=path, s=s, v=v,
                  front=EGO_FRONT, rear=EGO_REAR, headway=1.5, min_gap=2.5, a_max=1.5, b_comf=2.5,
-                 jerk_limit=4.0, is_ego=True)
+                 jerk_limit=2.5, is_ego=True)

@@ -15,6 +15,7 @@ from navsim_ext.maps.route import lanes_centerline
 PATH_SPACING_M = 0.5
 MAX_LATERAL_ACCEL = 2.0  # m/s^2, comfortable curve speed sqrt(a_lat / kappa)
 CURVE_BRAKE = 1.2  # m/s^2, how early curve speeds are anticipated
+HEADING_SMOOTHING_M = 2.0  # Gaussian sigma along the path: lane polylines have heading steps at their vertices
 
 
 @dataclass
@@ -104,6 +105,15 @@ def smoothstep(u: np.ndarray) -> np.ndarray:
     return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
 
 
+def gaussian_smooth(values: np.ndarray, sigma_samples: float) -> np.ndarray:
+    """(N,) values convolved with a Gaussian of ``sigma_samples``; the ends are padded with the end values."""
+    half = int(np.ceil(3.0 * sigma_samples))
+    if half < 1 or len(values) < 2:
+        return values
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_samples) ** 2)
+    return np.convolve(np.pad(values, half, mode="edge"), kernel / kernel.sum(), mode="valid")
+
+
 def build_path(api: VectorMapAPI, lane_ids: Sequence[str], lateral_profile=None,
                speed_factor: float = 1.0) -> Path:
     """Path along a chain of lanes; ``lateral_profile(s) -> offset`` (left +) bends it (lane changes, nudges)."""
@@ -115,7 +125,9 @@ def build_path(api: VectorMapAPI, lane_ids: Sequence[str], lateral_profile=None,
         line = line + lat[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=1)
         line = resample(line, PATH_SPACING_M)
     s = arc_length(line)
-    heading = np.unwrap(headings(line))
+    # a smooth heading (hence curvature, yaw rate and yaw acceleration) as a driver steers it; the positions are
+    # kept, the heading differs from the polyline's chord direction by far less than a degree
+    heading = gaussian_smooth(np.unwrap(headings(line)), HEADING_SMOOTHING_M / PATH_SPACING_M)
     ds = np.maximum(np.gradient(s), 1e-6)
     curvature = np.gradient(heading) / ds
     # light smoothing: finite differences of a polyline are noisy

@@ -35,8 +35,11 @@ def walk_path(points: np.ndarray) -> Path:
 
 
 def crossing_pedestrian(api, site, ego_path: Path, s_now: float, conn_s, right_edge: float, lane_w: float,
-                         rng, track_id: int, now_s: float) -> Optional[Agent]:
-    """A pedestrian crossing the ego's path: on a crosswalk at junctions, jay-walking elsewhere."""
+                         rng, track_id: int, now_s: float, ego_speed: float = 8.0) -> Optional[Agent]:
+    """A pedestrian crossing the ego's path: on a crosswalk at junctions, jay-walking elsewhere.
+
+    ``ego_speed`` (m/s) estimates when the ego gets there; the pedestrian starts walking early enough for the ego
+    to see it coming and yield with a comfortable stop (a late estimate would make it step out in front)."""
     if site["kind"].startswith("intersection") and conn_s is not None:
         cws = [api.get_map_object(c, "CROSSWALK") for c in site.get("crosswalk_ids", [])]
         best, best_d = None, np.inf
@@ -68,8 +71,8 @@ def crossing_pedestrian(api, site, ego_path: Path, s_now: float, conn_s, right_e
             a, b = b, a
     walk = walk_path(np.linspace(a, b, 20))
     speed = float(rng.uniform(1.1, 1.6))
-    # reach the ego's path about when the ego would: ego ETA at ~8 m/s, +/- a few seconds
-    eta = now_s + max(s_cross - s_now, 0.0) / 8.0
+    # reach the ego's path about when the ego would, +/- a few seconds
+    eta = now_s + max(s_cross - s_now, 0.0) / max(ego_speed, 1.0)
     t_start = max(0.0, eta - walk.length / (2.0 * speed) + float(rng.uniform(-2.0, 1.0)))
     return make_pedestrian(track_id, "crossing", walk, rng, start_time=t_start, speed=speed)
 

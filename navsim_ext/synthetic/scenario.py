@@ -216,7 +216,7 @@ def plan_log(api: VectorMapAPI, rng: np.random.Generator, horizon_s: float, now_
             lead = make_vehicle(new_id(), "lead", base_path, s_lead, v_ego * float(rng.uniform(0.85, 1.1)), rng)
             if rng.random() < 0.5:
                 lead.brake_time = now_s + float(rng.uniform(0.2, 3.0))
-                lead.brake_decel = float(rng.uniform(2.5, 5.0))
+                lead.brake_decel = float(rng.uniform(2.5, 4.0))  # drivers ahead brake hard, not in panic
                 lead.brake_target = float(rng.uniform(0.0, 0.4)) * lead.v
                 info["lead_brake_planned"] = True
             if placer.fits(lead):
@@ -284,7 +284,8 @@ def plan_log(api: VectorMapAPI, rng: np.random.Generator, horizon_s: float, now_
     info["crossing_planned"] = False
     right_edge = right_edge_offset(api, start, lane_w)
     if rng.random() < ((0.25 if turning else 0.5) if is_junction else 0.3):
-        ped = crossing_pedestrian(api, site, ego_path, s_now, conn_s, right_edge, lane_w, rng, new_id(), now_s)
+        ped = crossing_pedestrian(api, site, ego_path, s_now, conn_s, right_edge, lane_w, rng, new_id(), now_s,
+                                  ego_speed=max(v_ego, 0.9 * limit))
         if ped is not None and placer.fits(ped):
             agents.append(ped)
             info["crossing_planned"] = True

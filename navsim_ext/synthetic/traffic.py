@@ -21,6 +21,10 @@ from navsim_ext.synthetic.paths import Path
 TURN_PRIORITY = {"straight": 2, "right": 1, "left": 0, None: 2}
 YIELD_HORIZON_S = 3.0
 SIGNAL_MAX_DECEL = 3.5  # a driver brakes for yellow/red only if it needs less than this
+# the expert ego drives like a comfortable human (NAVSIM comfort bounds: lon accel > -4.05, |lon jerk| < 4.13):
+EGO_COMFORT_DECEL = 3.0  # m/s^2, IDM's over-braking is capped here unless the kinematics need more
+EGO_EMERGENCY_FACTOR = 1.2  # beyond the cap, brake this much harder than the constant deceleration needed
+EGO_STOP_JERK = 2.0  # m/s^3, |a| <= sqrt(2 j v) eases the deceleration to zero exactly at standstill
 
 
 @dataclass
@@ -163,8 +167,12 @@ def step_traffic(agents: List[Agent], t: float, dt: float, ctx: TrafficContext, 
         if a.behaviour == "idm":
             acc = accels[a.track_id]
             if a.jerk_limit is not None:
-                # braking harder than 3 m/s^2 may ramp up faster: safety beats comfort
-                acc = float(np.clip(acc, a.a - a.jerk_limit * dt * (3.0 if acc < -3.0 else 1.0), a.a + a.jerk_limit * dt))
+                # a smooth stop: release the brake as the car comes to rest (no acceleration step at standstill)
+                acc = max(acc, -math.sqrt(2.0 * EGO_STOP_JERK * a.v)) if acc < 0.0 else acc
+                # emergency braking (beyond the comfort cap) may ramp up twice as fast: safety beats comfort
+                emergency = acc < -EGO_COMFORT_DECEL - 0.5
+                down = a.jerk_limit * dt * (2.0 if emergency else 1.0)
+                acc = float(np.clip(acc, a.a - down, a.a + a.jerk_limit * dt))
             v_new = max(0.0, a.v + acc * dt)
             if v_new == 0.0 and acc < 0:
                 acc = -a.v / dt if a.v > 0 else 0.0
@@ -201,6 +209,13 @@ def _control(a: Agent, idx: int, centers: np.ndarray, vel: np.ndarray, dims: np.
             _, lat_f = path.project(future, a.s - 5.0, a.s + 90.0)
             crossing = (np.sign(lat_f) != np.sign(lat_o[is_vru])) & (np.abs(lat_o[is_vru]) < 6.0)
             lat_v = np.minimum(np.where(crossing, 0.0, lat_eff[is_vru]), np.abs(lat_f - a.lateral))
+            if a.is_ego:
+                # the expert also predicts where they will be when it arrives there (+1.5 s), so that it
+                # yields early and gently instead of with an emergency stop
+                arrive = np.clip((s_o[is_vru] - a.s - a.front) / max(a.v, 1.0) + 1.5, 1.5, 6.0)
+                _, lat_arrive = path.project(centers[near[is_vru], :2] + vel[near[is_vru]] * arrive[:, None],
+                                             a.s - 5.0, a.s + 90.0)
+                lat_v = np.minimum(lat_v, np.abs(lat_arrive - a.lateral))
             lat_eff = lat_eff.copy()
             lat_eff[is_vru] = lat_v
         margin = np.where(is_vru, 1.0, 0.35)
@@ -221,9 +236,21 @@ def _control(a: Agent, idx: int, centers: np.ndarray, vel: np.ndarray, dims: np.
             if stop_gap < gap and stop_gap > -0.5:
                 gap, v_lead = max(stop_gap, 0.05), 0.0
     acc = idm_accel(a.v, v0, gap, v_lead, a)
+    if a.is_ego:
+        acc = ego_comfort_cap(acc, a.v, gap, v_lead)
     if a.brake_time is not None and t >= a.brake_time and a.v > a.brake_target + 0.1:
         acc = min(acc, -a.brake_decel)
     return float(np.clip(acc, -8.0, a.a_max))
+
+
+def ego_comfort_cap(acc: float, v: float, gap: float, v_lead: float, margin: float = 1.0) -> float:
+    """Limit IDM's deceleration to what a comfortable driver uses: ``EGO_COMFORT_DECEL``, or more only when the
+    constant deceleration that matches the leader's speed ``margin`` metres behind it, (v^2 - v_lead^2) / 2 gap,
+    needs it (then ``EGO_EMERGENCY_FACTOR`` times that, an emergency stop)."""
+    if acc >= -EGO_COMFORT_DECEL or not np.isfinite(gap):
+        return max(acc, -EGO_COMFORT_DECEL)
+    needed = max(v * v - v_lead * v_lead, 0.0) / (2.0 * max(gap - margin, 0.05))
+    return max(acc, -max(EGO_COMFORT_DECEL, EGO_EMERGENCY_FACTOR * needed))
 
 
 def _must_yield(a: Agent, span, ctx: TrafficContext, current_conn: dict, approach: dict) -> bool:
