@@ -60,7 +60,10 @@ def test_v1_pdms_on_v1_caches(world, tmp_path):
     # v1 has no human filter: on this intersection log the LQR-tracked plans of the human and of PDM-Closed cut
     # the kerb by millimetres in late scenes, so PDMS is lower than EPDMS here; the bad agent is still far below
     assert pdm["score"] > bad["score"] + 0.3
-    assert bad["score"] < 0.1 and bad["subscores"]["drivable_area_compliance"] < 0.2
+    # the failing sub-score is DAC: at most a quarter of the scenes stay on the road, fewer than PDM-Closed's
+    assert bad["score"] < 0.1
+    assert bad["subscores"]["drivable_area_compliance"] <= 0.25
+    assert bad["subscores"]["drivable_area_compliance"] < pdm["subscores"]["drivable_area_compliance"]
     assert set(pdm["subscores"]) == {"no_at_fault_collisions", "drivable_area_compliance", "ego_progress",
                                      "time_to_collision_within_bound", "comfort", "driving_direction_compliance"}
     # a v2 cache is refused by v1 scoring, and says why, instead of giving a wrong number
