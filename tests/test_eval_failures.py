@@ -5,6 +5,7 @@ import math
 import os
 import shutil
 
+import numpy as np
 import pytest
 
 from _eval_helpers import world_fixture
@@ -82,3 +83,13 @@ def test_trajectories_file_bad_entries(world, tmp_path):
     assert rows[tokens[1]]["reason"].startswith("non-finite trajectory")
     assert rows[tokens[3]]["reason"].startswith("missing prediction")
     assert result.summary["split_only_tokens"] == sorted(set(t for ts in world["tokens_per_log"].values() for t in ts) - set(tokens[:3]))
+
+
+def test_trajectories_file_fingerprint_follows_content(tmp_path):
+    # Resume keys on the source fingerprint: a file rewritten with other poses of the same size must not match.
+    path = str(tmp_path / "plans.npz")
+    np.savez(path, tokens=np.array(["a" * 16]), poses=np.zeros((1, 8, 3)))
+    before, size_before = TrajectoryFileSource(path).fingerprint(), os.path.getsize(path)
+    np.savez(path, tokens=np.array(["a" * 16]), poses=np.ones((1, 8, 3)))
+    after = TrajectoryFileSource(path).fingerprint()
+    assert os.path.getsize(path) == size_before and before != after

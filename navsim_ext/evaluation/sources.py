@@ -13,6 +13,7 @@ Trajectories file formats (docs/evaluation.md):
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import os
 from collections import OrderedDict
@@ -110,6 +111,15 @@ class SceneSplit:
         if not isinstance(scene_filter, Mapping):
             scene_filter = {k: v for k, v in vars(scene_filter).items() if not k.startswith("_")}
         return {"navsim_log_path": os.path.abspath(self.navsim_log_path), "scene_filter": _jsonable(scene_filter)}
+
+
+def _file_sha256(path: str) -> str:
+    """Content hash of a predictions file: a rewritten file of the same size must not resume stale journal rows."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _jsonable(value: Any) -> Any:
@@ -221,7 +231,7 @@ class SubmissionSource(TrajectorySource):
         return self._submission
 
     def fingerprint(self):
-        return {"kind": self.kind, "path": self.path, "size": os.path.getsize(self.path)}
+        return {"kind": self.kind, "path": self.path, "sha256": _file_sha256(self.path)}
 
     def provided_tokens(self):
         return list(self._load().first_stage)
@@ -288,7 +298,7 @@ class TrajectoryFileSource(TrajectorySource):
         return self._data
 
     def fingerprint(self):
-        return {"kind": self.kind, "path": self.path, "size": os.path.getsize(self.path)}
+        return {"kind": self.kind, "path": self.path, "sha256": _file_sha256(self.path)}
 
     def provided_tokens(self):
         return list(self._load())

@@ -1,0 +1,105 @@
+"""Does PIE learn? Train the small preset on a synthetic world under a fixed CPU budget and score it against the
+baselines with our PDM scorer (issue #8, "bench/learning.py").
+
+A thin CLI over :mod:`pie_agent.pipeline` (the demo, ``python -m pie_agent.cli.demo``, runs the same steps):
+generate a world (train + held-out test logs, split by log-name hash or ``--test-maps``) -> cluster the three
+anchor sets on the training logs -> metric caches (v2 for EPDMS, v1 for PDMS) of the test logs -> feature
+caches -> train the ego-status MLP and PIE (``--pie-minutes`` of training wall time, caching excluded) with
+``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
+velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
+EPDMS and PDMS. Prints a table and writes ``bench/results/<--result-name>.json``. Every step is resumable:
+rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
+
+    OMP_NUM_THREADS=1 python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 \
+        --pie-minutes 60                                   # the issue's run (hours on 2 CPU cores)
+    python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
+        --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, help="work folder (world, caches, runs); reused when it exists")
+    p.add_argument("--fresh", action="store_true", help="redo every step instead of reusing --out")
+    p.add_argument("--train-scenes", type=int, default=2000)
+    p.add_argument("--test-scenes", type=int, default=300)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--image-size", default="320x180", help="camera WxH of the generated world")
+    p.add_argument("--sensor-frames", default="history", choices=("history", "all"),
+                   help="write sensors of history frames only (the agents read the current frame) or of all frames")
+    p.add_argument("--test-maps", default="", help="hold out these map locations as the test split instead")
+    p.add_argument("--workers", type=int, default=2, help="processes for generation and caching")
+    p.add_argument("--pie-preset", default="small")
+    p.add_argument("--pie-minutes", type=float, default=60.0, help="PIE training wall-time budget")
+    p.add_argument("--pie-batch-size", type=int, default=8)
+    p.add_argument("--pie-lr", type=float, default=2e-4)
+    p.add_argument("--ego-epochs", type=int, default=50)
+    p.add_argument("--result-name", default="learning")
+    return p.parse_args(argv)
+
+
+def table(scores: Dict[str, Any]) -> str:
+    """EPDMS and PDMS blocks: one row per agent, the aggregate then every sub-score, in percent."""
+    lines = []
+    for metric in ("EPDMS", "PDMS"):
+        keys = list(next(iter(scores.values()))[metric]["subscores"])
+        lines.append(f"{metric:<18}" + "".join(f"{k[:10]:>11}" for k in ["score"] + keys))
+        for name, values in scores.items():
+            row = [values[metric]["score"]] + [values[metric]["subscores"][k] for k in keys]
+            lines.append(f"{name:<18}" + "".join(f"{100 * float(v):>11.2f}" if v is not None and v == v else f"{'-':>11}"
+                                                   for v in row))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+
+    from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
+    from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
+
+    cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
+                         image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
+                         workers=args.workers, pie_preset=args.pie_preset, pie_minutes=args.pie_minutes,
+                         pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs)
+    out = Path(args.out).resolve()
+    if args.fresh and out.exists():
+        remove_paths([out / "world", out / "runs", out / "steps"], out)
+    started = time.perf_counter()
+    runner = StepRunner(out, total_steps=CORE_STEPS)
+    core = run_core(cfg, runner)
+    print(table(core["scores"]))
+    print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
+    print(runner.timing_table())
+    result = {
+        "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                                             "torch": torch.__version__, "note": "shared, contended CPU"},
+        "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
+        "training": core["training"],
+        "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
+        "scores": core["scores"], "steps": runner.timings, "total_s": round(time.perf_counter() - started, 1),
+    }
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{args.result_name}.json"
+    path.write_text(json.dumps(finite_json(result), indent=2) + "\n")
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,291 @@
+"""The learning pipeline on the synthetic world, as resumable steps (shared by ``bench/learning.py`` and the demo).
+
+world (train + held-out test logs) -> anchors (k-means per command on the training logs) -> metric caches (v2
+for EPDMS, v1 for PDMS) of the test logs -> feature cache + training of the ego-status MLP -> feature cache +
+training of PIE under a wall-time budget -> one pass over the test scenes writing every agent's trajectories
+(constant velocity, ego MLP, PIE, human log replay) and the A-Head's confusion matrix -> EPDMS and PDMS of each
+trajectories file with our scorer. Every step is a :class:`pie_agent.pipeline_steps.StepRunner` step: a second
+run reuses finished work, a killed run resumes, a changed setting redoes that step and everything after it.
+
+Layout under ``out``: ``world/`` (OpenScene files, maps, splits), ``runs/`` (anchors, caches, checkpoints,
+trajectories, scores), ``steps/`` (stamps).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Dict, List
+
+import numpy as np
+import yaml
+
+from pie_agent.pipeline_steps import StepRunner
+from pie_agent.pipeline_train import (
+    cache_features, ego_mlp_overrides, last_checkpoint, pie_overrides, train, training_cfg,
+)
+
+AGENTS = ("constant_velocity", "ego_status_mlp", "pie", "human")
+TRAINED = {"ego_status_mlp": "ego_status_mlp_agent", "pie": "pie_agent_small"}  # name -> Hydra agent config
+SMALL_SPLIT_TOKENS = 100  # below this, scoring/caching run in-process: a spawned pool's start-up costs more
+CORE_STEPS = 9
+
+
+@dataclass
+class PipelineConfig:
+    """Settings of the core pipeline (CLI flags of ``bench/learning.py`` and the demo)."""
+
+    out: str
+    train_scenes: int = 2000
+    test_scenes: int = 300
+    seed: int = 0
+    image_size: str = "320x180"
+    test_maps: str = ""
+    sensor_frames: str = "history"  # sensors of history frames only: the agents read the current frame
+    workers: int = 2
+    pie_preset: str = "small"
+    pie_minutes: float = 60.0
+    pie_batch_size: int = 8
+    pie_lr: float = 2e-4
+    ego_epochs: int = 50
+
+    def __post_init__(self) -> None:
+        if self.train_scenes < 1 or self.test_scenes < 1:
+            raise ValueError(f"need at least one training and one test scene, got {self.train_scenes} / {self.test_scenes}")
+        if self.pie_minutes <= 0:
+            raise ValueError(f"--pie-minutes must be positive, got {self.pie_minutes}")
+        if self.sensor_frames not in ("all", "history"):
+            raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
+
+    @property
+    def root(self) -> Path:
+        return Path(self.out).resolve() / "world"
+
+    @property
+    def work(self) -> Path:
+        return Path(self.out).resolve() / "runs"
+
+    def world_settings(self) -> Dict[str, Any]:
+        return {k: getattr(self, k) for k in ("train_scenes", "test_scenes", "seed", "image_size", "test_maps",
+                                              "sensor_frames")}
+
+
+def split_filter(root: Path, name: str) -> Dict[str, Any]:
+    """The scene filter mapping of ``world/splits/synthetic_<name>.yaml``."""
+    path = Path(root) / "splits" / f"synthetic_{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"split file {path} is missing: the world at {root} is incomplete (rerun with --fresh)")
+    return yaml.safe_load(path.read_text())
+
+
+def generate_world(cfg: PipelineConfig) -> Dict[str, Any]:
+    """Write the world (deterministic per seed, so a resumed run overwrites identical files)."""
+    from navsim_ext.synthetic.cameras import parse_image_size
+    from navsim_ext.synthetic.generator import GeneratorConfig, generate
+
+    total = cfg.train_scenes + cfg.test_scenes
+    generate(GeneratorConfig(out_dir=str(cfg.root), num_scenes=total, seed=cfg.seed,
+                             image_size=parse_image_size(cfg.image_size), test_fraction=cfg.test_scenes / total,
+                             test_maps=tuple(m for m in cfg.test_maps.split(",") if m),
+                             sensor_frames=cfg.sensor_frames), workers=cfg.workers, progress=True)
+    world = json.loads((cfg.root / "metadata" / "summary.json").read_text())
+    return {"scenes": world.get("num_scenes"), "logs": world.get("num_logs"),
+            "split_counts": world.get("counts", {}).get("split")}
+
+
+def cluster_anchors(cfg: PipelineConfig) -> Dict[str, Any]:
+    """k = 20 anchors per command over the training logs -> ``runs/anchors.npz`` + ``runs/anchors.png``."""
+    from navsim_ext.compat import SceneFilter, SceneLoader, SensorConfig
+    from pie_agent.anchor_clustering import (cluster_anchor_sets, plot_anchor_sets, save_anchor_sets,
+                                             trajectories_from_loader)
+
+    train_filter = split_filter(cfg.root, "train")
+    anchor_filter = SceneFilter(num_history_frames=4, num_future_frames=8, frame_interval=1, has_route=False,
+                                log_names=train_filter["log_names"])
+    loader = SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
+                         anchor_filter, sensor_config=SensorConfig.build_no_sensors())
+    anchor_sets = cluster_anchor_sets(*trajectories_from_loader(loader), k=20, seed=cfg.seed, fill_small_groups=True)
+    path = save_anchor_sets(anchor_sets, str(cfg.work / "anchors.npz"))
+    counts = dict(zip(("left", "straight", "right", "all"), anchor_sets["counts"].tolist()))
+    picture = plot_anchor_sets(anchor_sets, str(cfg.work / "anchors.png"),
+                               title=f"anchors: k-means k=20 per command over {counts['all']} training trajectories")
+    return {"path": path, "picture": picture, "counts": counts}
+
+
+def test_split(cfg: PipelineConfig):
+    from navsim_ext.evaluation import SceneSplit
+
+    return SceneSplit(navsim_log_path=str(cfg.root / "navsim_logs" / "synthetic"),
+                      scene_filter=split_filter(cfg.root, "test"))
+
+
+def _pool(cfg: PipelineConfig, tokens: int) -> str:
+    return "sequential" if cfg.workers <= 1 or tokens < SMALL_SPLIT_TOKENS else "process"
+
+
+def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
+    """v2 and v1 metric caches of the test split (existing cache files are kept, so a resume continues)."""
+    from navsim_ext.pdm.caching import cache_split
+
+    split = test_split(cfg)
+    worker = _pool(cfg, cfg.test_scenes)
+    out = {}
+    for version in ("v2", "v1"):
+        path = cfg.work / f"metric_cache_{version}"
+        summary = cache_split(split, str(path), worker=worker, num_workers=cfg.workers, version=version)
+        if summary["failed"]:
+            raise RuntimeError(f"metric caching {version} failed for {len(summary['failed'])} scenes: "
+                               f"{dict(list(summary['failed'].items())[:3])}")
+        out[version] = {"path": str(path), "built": summary["built"], "kept": summary["kept"]}
+    return out
+
+
+def _agent_extra(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
+    if name == "ego_status_mlp":
+        return ego_mlp_overrides(cfg.ego_epochs)
+    return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size)
+
+
+def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:
+    """Constant velocity, the trained ego MLP and the trained PIE, initialised on CPU."""
+    from navsim_ext.agents.constant_velocity_agent import ConstantVelocityAgent
+    from navsim_ext.agents.ego_status_mlp_agent import EgoStatusMLPAgent
+    from pie_agent.agent import PIEAgent
+
+    agents: Dict[str, Any] = {"constant_velocity": ConstantVelocityAgent(),
+                              "ego_status_mlp": EgoStatusMLPAgent(checkpoint_path=checkpoints["ego_status_mlp"]),
+                              "pie": PIEAgent(config={"preset": preset, "anchor_path": anchors},
+                                              checkpoint_path=checkpoints["pie"])}
+    for agent in agents.values():
+        agent.initialize()
+    return agents
+
+
+def test_trajectories(cfg: PipelineConfig, agents: Dict[str, Any]) -> Dict[str, Any]:
+    """One pass over the test scenes: every agent's trajectories ``.npz`` + the A-Head's accuracy."""
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    from navsim_ext.compat import SceneLoader
+    from pie_agent.agent import pie_sensor_config
+    from pie_agent.targets import action_label
+
+    loader = SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
+                         instantiate(split_filter(cfg.root, "test")), sensor_config=pie_sensor_config())
+    poses: Dict[str, List[np.ndarray]] = {name: [] for name in AGENTS}
+    inference_s = {name: 0.0 for name in AGENTS}
+    confusion = np.zeros((3, 3), dtype=np.int64)  # rows: command, columns: A-Head argmax
+    labels: List[int] = []
+    for token in tqdm(loader.tokens, desc="test trajectories", unit="scene"):
+        scene = loader.get_scene_from_token(token)
+        agent_input = scene.get_agent_input()
+        for name in ("constant_velocity", "ego_status_mlp"):
+            start = time.perf_counter()
+            poses[name].append(agents[name].compute_trajectory(agent_input).poses)
+            inference_s[name] += time.perf_counter() - start
+        start = time.perf_counter()
+        prediction = agents["pie"].predict(agent_input)
+        inference_s["pie"] += time.perf_counter() - start
+        poses["pie"].append(prediction["trajectory"])
+        poses["human"].append(scene.get_future_trajectory(8).poses)
+        label = action_label(scene.frames[scene.scene_metadata.num_history_frames - 1].ego_status.driving_command)
+        labels.append(label)
+        if label >= 0:
+            confusion[label, int(np.argmax(prediction["action_logits"]))] += 1
+    files = {}
+    for name in AGENTS:
+        files[name] = str(cfg.work / f"trajectories_{name}.npz")
+        np.savez(files[name], tokens=np.asarray(loader.tokens), poses=np.stack(poses[name]).astype(np.float64),
+                 interval_length=0.5)
+    known = int(confusion.sum())
+    return {"files": files, "tokens": len(loader.tokens),
+            "test_tokens": list(loader.tokens), "command_labels": labels,  # per token: 0 left, 1 straight, 2 right, -1 unknown
+            "inference_s_per_scene": {k: round(v / max(1, len(loader.tokens)), 4) for k, v in inference_s.items()},
+            "action_head": {"accuracy": float(np.trace(confusion) / known) if known else None, "scenes": known,
+                            "confusion_rows_command_cols_prediction": confusion.tolist(),
+                            "classes": ["left", "straight", "right"]}}
+
+
+def score_files(cfg: PipelineConfig, files: Dict[str, str], resume: bool) -> Dict[str, Any]:
+    """EPDMS (v2) and PDMS (v1) of every trajectories file over the test split; a resume continues the journals."""
+    from navsim_ext.evaluation import PDMBackend, TrajectoryFileSource, run_evaluation
+
+    split = test_split(cfg)
+    worker = _pool(cfg, cfg.test_scenes)
+    scores: Dict[str, Any] = {name: {} for name in files}
+    for version in ("v2", "v1"):
+        for name, path in files.items():
+            print(f"  scoring {name} ({'EPDMS' if version == 'v2' else 'PDMS'})", file=sys.stderr, flush=True)
+            with contextlib.redirect_stdout(io.StringIO()):  # keep the progress bar (stderr), not 8 breakdowns
+                result = run_evaluation(TrajectoryFileSource(path), metric_cache_path=str(cfg.work / f"metric_cache_{version}"),
+                                        output_dir=str(cfg.work / f"score_{name}_{version}"), version=version,
+                                        split=split, worker=worker, num_workers=cfg.workers, resume=resume,
+                                        backend=PDMBackend(version), show_progress=True)
+            summary = result.summary
+            scores[name]["EPDMS" if version == "v2" else "PDMS"] = {
+                "score": summary["score"], "subscores": summary["subscores"], "valid": summary["num_valid"],
+                "failed": summary["num_failed"]}
+    return scores
+
+
+def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
+    """The nine core steps; returns {world, anchors, metric_caches, training, test, scores}."""
+    os.environ["NUPLAN_MAPS_ROOT"] = str(cfg.root / "maps")
+    from navsim_ext.common.map_api import clear_map_cache
+
+    clear_map_cache()  # maps of another world may be cached by name in this process
+    cfg.work.mkdir(parents=True, exist_ok=True)
+    world = runner.run("world", cfg.world_settings(), [], [cfg.root], lambda resume: generate_world(cfg),
+                       title=f"generate world ({cfg.train_scenes} train + {cfg.test_scenes} test scenes)")
+    anchors = runner.run("anchors", {"k": 20}, ["world"], [cfg.work / "anchors.npz", cfg.work / "anchors.png"],
+                         lambda resume: cluster_anchors(cfg), title="cluster anchors")
+    caches = runner.run("metric_caches", {}, ["world"], [cfg.work / "metric_cache_v2", cfg.work / "metric_cache_v1"],
+                        lambda resume: build_metric_caches(cfg), title="metric caches (v2, v1) of the test split")
+    train_filter = split_filter(cfg.root, "train")
+    training: Dict[str, Any] = {}
+    for name, agent in TRAINED.items():
+        def features(resume: bool, agent: str = agent, name: str = name) -> Dict[str, Any]:
+            hydra_cfg = training_cfg(cfg.root, cfg.work, agent, train_filter, _agent_extra(cfg, name, anchors["path"]))
+            return cache_features(hydra_cfg, cfg.workers if name == "pie" else 0)
+
+        settings = {"agent": agent, "preset": cfg.pie_preset if name == "pie" else None}
+        cached = runner.run(f"features_{name}", settings, ["world"], [cfg.work / f"cache_{agent}"], features,
+                            title=f"feature cache: {name}")
+
+        def fit(resume: bool, agent: str = agent, name: str = name) -> Dict[str, Any]:
+            ckpt = last_checkpoint(cfg.work, agent) if resume else None
+            return train(training_cfg(cfg.root, cfg.work, agent, train_filter, _agent_extra(cfg, name, anchors["path"]),
+                                      resume=ckpt))
+
+        settings = {"overrides": _agent_extra(cfg, name, anchors["path"]), "seed": cfg.seed}
+        budget = f" ({cfg.pie_minutes:g} min budget)" if name == "pie" else f" ({cfg.ego_epochs} epochs)"
+        trained = runner.run(f"train_{name}", settings, [f"features_{name}", "anchors"], [cfg.work / agent], fit,
+                             title=f"train {name}{budget}")
+        training[name] = {**trained, "caching_s": cached.get("caching_s")}
+
+    def trajectories(resume: bool) -> Dict[str, Any]:
+        checkpoints = {name: training[name]["checkpoint"] for name in TRAINED}
+        return test_trajectories(cfg, build_agents(checkpoints, anchors["path"], cfg.pie_preset))
+
+    passes = runner.run("test_trajectories", {"agents": list(AGENTS)}, ["train_ego_status_mlp", "train_pie"],
+                        [cfg.work / f"trajectories_{name}.npz" for name in AGENTS], trajectories,
+                        title="test pass: trajectories of every agent")
+    scores = runner.run("score", {"versions": ["v2", "v1"]}, ["metric_caches", "test_trajectories"],
+                        [cfg.work / f"score_{name}_{v}" for name in AGENTS for v in ("v2", "v1")],
+                        lambda resume: score_files(cfg, passes["files"], resume), title="score EPDMS + PDMS")
+    return {"world": world, "anchors": anchors, "metric_caches": caches, "training": training, "test": passes,
+            "scores": scores}
+
+
+def config_dict(cfg: PipelineConfig) -> Dict[str, Any]:
+    return asdict(cfg)
+
+
+__all__ = ["PipelineConfig", "run_core", "AGENTS", "TRAINED", "CORE_STEPS", "split_filter",
+           "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "test_trajectories",
+           "score_files", "test_split", "config_dict"]

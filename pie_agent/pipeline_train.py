@@ -1,0 +1,97 @@
+"""Pipeline training steps: feature cache + training of an agent with the generic ``navsim_ext`` training CLI.
+
+No PIE-specific loop: the Hydra config of ``navsim_ext/configs/training/default_training.yaml`` is composed with
+overrides, ``run_dataset_caching`` fills the feature cache (missing files only) and ``run_training`` trains;
+a killed run resumes from ``checkpoints/last.ckpt`` (Lightning restores the epoch, optimiser and the
+``max_time`` timer). After training ``checkpoints/last.ckpt`` is rewritten with the final state, because a
+``max_time`` stop in the middle of an epoch leaves it at the previous epoch's end.
+"""
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+FINAL_CHECKPOINT = "last.ckpt"  # the weights the agents load
+
+
+def training_cfg(root: Path, work: Path, agent: str, scene_filter: Mapping[str, Any], extra: Sequence[str],
+                 resume: Optional[str] = None):
+    """Compose ``default_training`` for ``agent`` on the synthetic world at ``root``; run dir ``work/<agent>/run``."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    overrides = [f"openscene_data_root={root}", f"navsim_exp_root={work}", "train_test_split=synthetic",
+                 f"agent={agent}", f"experiment_name={agent}", "experiment_uid=run", "val_log_fraction=0.05",
+                 "trainer.params.enable_progress_bar=true", *extra]
+    with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
+        cfg = compose(config_name="default_training", overrides=overrides)
+    OmegaConf.set_struct(cfg, False)
+    cfg.train_test_split.scene_filter = OmegaConf.create(dict(scene_filter))
+    cfg.cache_path = str(work / f"cache_{agent}")
+    cfg.resume = resume
+    return cfg
+
+
+def metrics_rows(output_dir: Path) -> List[Dict[str, str]]:
+    """Rows of the CSV logger's ``<output_dir>/csv/metrics.csv`` ([] before the first log)."""
+    path = Path(output_dir) / "csv" / "metrics.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def cache_features(cfg, workers: int) -> Dict[str, Any]:
+    """Feature/target cache of ``cfg.agent`` (missing files only); returns counts and seconds."""
+    from navsim_ext.cli.run_dataset_caching import run_dataset_caching
+
+    start = time.perf_counter()
+    cfg.caching.num_workers = workers
+    counts = run_dataset_caching(cfg)
+    return {"cache_path": str(cfg.cache_path), "computed": int(counts["computed"]), "reused": int(counts["reused"]),
+            "caching_s": round(time.perf_counter() - start, 1)}
+
+
+def train(cfg) -> Dict[str, Any]:
+    """``run_training(cfg)`` -> checkpoint path, steps, epochs, first/last epoch loss, seconds."""
+    from navsim_ext.cli.run_training import run_training
+
+    start = time.perf_counter()
+    run = run_training(cfg)
+    final = Path(run.checkpoint_dir) / FINAL_CHECKPOINT
+    run.trainer.save_checkpoint(str(final))  # full state: resuming from it stops at once (budget spent)
+    epoch_losses = [float(row["train/loss_epoch"]) for row in metrics_rows(run.output_dir)
+                    if row.get("train/loss_epoch")]
+    return {"checkpoint": str(final), "output_dir": str(run.output_dir),
+            "train_loss_epoch_first": epoch_losses[0] if epoch_losses else None,
+            "train_loss_epoch_last": epoch_losses[-1] if epoch_losses else None,
+            "training_s": round(time.perf_counter() - start, 1), "steps": int(run.trainer.global_step),
+            "epochs": int(run.trainer.current_epoch), "train_samples": len(run.train_data),
+            "val_samples": len(run.val_data)}
+
+
+def last_checkpoint(work: Path, agent: str) -> Optional[str]:
+    """``work/<agent>/run/checkpoints/last.ckpt`` if a previous (killed) run left one, else None."""
+    path = Path(work) / agent / "run" / "checkpoints" / "last.ckpt"
+    return str(path) if path.is_file() else None
+
+
+def ego_mlp_overrides(epochs: int) -> List[str]:
+    return [f"trainer.params.max_epochs={epochs}", "dataloader.params.batch_size=64", "dataloader.params.num_workers=0",
+            "checkpoint.save_top_k=1"]
+
+
+def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_size: int,
+                  visualization_every_n_steps: int = 100) -> List[str]:
+    """PIE small preset under a wall-time budget (``max_time``), constant lr, one checkpoint kept."""
+    return [f"agent.config.preset={preset}", f"agent.config.anchor_path={anchors}", f"agent.config.lr={lr}",
+            "agent.scheduler=none", f"agent.visualization_every_n_steps={visualization_every_n_steps}",
+            "trainer.params.max_epochs=10000", f"+trainer.params.max_time={{minutes: {minutes}}}",
+            f"dataloader.params.batch_size={batch_size}", "dataloader.params.num_workers=1",
+            "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
+
+
+__all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
+           "pie_overrides", "FINAL_CHECKPOINT"]
