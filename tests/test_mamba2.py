@@ -221,3 +221,61 @@ def test_cuda_backend_matches_torch_backend():
     ref = RefMamba2(128, d_state=64, headdim=32, chunk_size=64).cuda()
     ref.load_state_dict(m.state_dict())
     assert _rel(ref(u), y_cuda) < 5e-3
+
+
+# --- fast paths of the CPU speed-up (single chunk, no final state, folded heads, shifted-tap conv) ---
+
+@pytest.mark.parametrize("L,Q,g", [(5, 16, 1), (16, 16, 2), (40, 16, 1), (37, 8, 2)])
+@pytest.mark.parametrize("with_state", [False, True])
+def test_chunked_ssd_without_final_state_equals_recurrence(L, Q, g, with_state):
+    """return_final_states=False skips the last chunk's state (and, for one chunk from zero, all state
+    passing); the outputs must still be the recurrence's."""
+    x, dt, A, B, C, D, S0 = _ssd_inputs(2, L, 4, 8, g, 6, torch.float64, with_state=with_state)
+    y = ssd_chunked(x, dt, A, B, C, Q, D=D, initial_states=S0)
+    y_full, _ = ssd_chunked(x, dt, A, B, C, Q, D=D, initial_states=S0, return_final_states=True)
+    y_ref = ssd_recurrent(x, dt, A, B, C, D=D, initial_states=S0)
+    assert _rel(y, y_ref) < 1e-10 and _rel(y_full, y_ref) < 1e-10
+
+
+def test_chunked_ssd_is_causal_with_fast_decay():
+    """Exact zeros above the diagonal: fast-decaying heads (decays far below float32 range) still give a
+    causal, finite scan."""
+    x, dt, A, B, C, D, _ = _ssd_inputs(1, 50, 4, 8, 1, 6, torch.float32, with_state=False)
+    A = A * 200  # exp(dt * A) underflows to 0 within a few steps
+    y = ssd_chunked(x, dt, A, B, C, 16, D=D)
+    x2 = x.clone()
+    x2[:, 30:] = 1e3
+    y2 = ssd_chunked(x2, dt, A, B, C, 16, D=D)
+    assert torch.isfinite(y).all() and torch.equal(y[:, :30], y2[:, :30])
+    assert _rel(y, ssd_recurrent(x, dt, A, B, C, D=D)) < 1e-5
+
+
+@pytest.mark.parametrize("conv_bias", [True, False])
+def test_causal_conv_equals_conv1d_module(conv_bias):
+    m = _small_mamba(conv_bias=conv_bias)
+    xbc = torch.randn(2, 11, m.conv_dim, dtype=torch.float64)
+    expected = m.conv1d(xbc.transpose(1, 2))[..., :11].transpose(1, 2)  # nn.Conv1d, padding d_conv-1
+    assert _rel(m._causal_conv(xbc), expected) < 1e-12
+    short = xbc[:, :2]  # shorter than the kernel
+    assert _rel(m._causal_conv(short), m.conv1d(short.transpose(1, 2))[..., :2].transpose(1, 2)) < 1e-12
+
+
+@pytest.mark.parametrize("ngroups", [1, 2])
+def test_forward_same_with_and_without_final_states(ngroups):
+    m = _small_mamba(ngroups=ngroups)
+    u = torch.randn(2, 27, 32, dtype=torch.float64)
+    out, (conv_state, ssm_state) = m(u, return_final_states=True)
+    assert torch.allclose(m(u), out, atol=1e-12, rtol=0)
+    assert ssm_state.shape == (2, m.nheads, m.headdim, m.d_state)
+
+
+def test_rmsnorm_gated_single_group_equals_formula_float32():
+    """The one-group case may take torch's fused rms_norm; it must match the written-out formula."""
+    norm = RMSNormGated(64)
+    with torch.no_grad():
+        norm.weight.uniform_(0.5, 1.5)
+    x, z = torch.randn(3, 5, 64), torch.randn(3, 5, 64)
+    g = x * torch.nn.functional.silu(z)
+    expected = g * torch.rsqrt(g.square().mean(-1, keepdim=True) + 1e-5) * norm.weight
+    assert torch.allclose(norm(x, z), expected, atol=1e-6, rtol=1e-5)
+

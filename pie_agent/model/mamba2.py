@@ -25,6 +25,7 @@ from pie_agent.model.ssd import ssd_chunked, ssd_step
 
 Tensor = torch.Tensor
 _BACKENDS = ("auto", "torch", "cuda")
+_HAS_RMS_NORM = hasattr(F, "rms_norm")
 _CUDA_KERNEL = []  # memo: [] = not tried yet, [None] = unavailable, [fn] = mamba_split_conv1d_scan_combined
 
 
@@ -64,8 +65,12 @@ class RMSNormGated(nn.Module):
         if z is not None and not self.norm_before_gate:
             x = x * F.silu(z.to(compute))
         grouped = x.reshape(*x.shape[:-1], -1, self.group_size)
-        grouped = grouped * torch.rsqrt(grouped.square().mean(dim=-1, keepdim=True) + self.eps)
-        out = grouped.reshape(x.shape) * self.weight.to(compute)
+        weight = self.weight.to(compute)
+        if _HAS_RMS_NORM and grouped.shape[-2] == 1:  # torch >= 2.4: fewer passes, weight included
+            out = F.rms_norm(x, (self.group_size,), weight=weight, eps=self.eps)
+        else:
+            grouped = grouped * torch.rsqrt(grouped.square().mean(dim=-1, keepdim=True) + self.eps)
+            out = grouped.reshape(x.shape) * weight
         if z is not None and self.norm_before_gate:
             out = out * F.silu(z.to(compute))
         return out.to(out_dtype)
@@ -149,6 +154,23 @@ class Mamba2(nn.Module):
                 raise NotImplementedError("mamba2.py: return_final_states is only implemented by the torch backend")
         return available and not return_final_states
 
+    def _causal_conv(self, xBC: Tensor) -> Tensor:
+        """Causal depthwise conv1d (B, L, conv_dim) -> (B, L, conv_dim): the first L outputs of ``self.conv1d``
+        (padding d_conv-1), computed as d_conv shifted multiply-adds in the (B, L, channels) layout -- on
+        CPU this beats the depthwise Conv1d kernel and its two transposes at PIE's short sequences."""
+        batch, seqlen, channels = xBC.shape
+        K = self.d_conv
+        # (K, conv_dim): contiguous rows (a strided weight column makes each multiply-add ~3x slower);
+        # tap K-1 multiplies the current token
+        taps = self.conv1d.weight[:, 0, :].t().contiguous()
+        padded = torch.cat([xBC.new_zeros(batch, K - 1, channels), xBC], dim=1)  # (B, L+K-1, conv_dim)
+        current = padded[:, K - 1:]
+        bias = self.conv1d.bias
+        out = current * taps[K - 1] if bias is None else torch.addcmul(bias, current, taps[K - 1])
+        for k in range(K - 1):  # in place is safe for autograd: no backward needs the running sum
+            out.addcmul_(padded[:, k:k + seqlen], taps[k])
+        return out
+
     def _check_input(self, u: Tensor) -> None:
         if u.dim() != 3 or u.shape[-1] != self.d_model:
             raise ValueError(f"mamba2.py: expected input (batch, seqlen, {self.d_model}), got {tuple(u.shape)}")
@@ -168,13 +190,12 @@ class Mamba2(nn.Module):
                 outproj_bias=self.out_proj.bias, headdim=self.headdim, ngroups=self.ngroups,
                 norm_before_gate=False)
         z, xBC_raw, dt = self._split(zxbcdt)
-        # causal depthwise conv: pad d_conv-1 on both sides (nn.Conv1d), keep the first L outputs
-        xBC = F.silu(self.conv1d(xBC_raw.transpose(1, 2))[..., :seqlen].transpose(1, 2))
-        x, B, C = self._split_xbc(xBC)
-        y, ssm_state = ssd_chunked(
+        x, B, C = self._split_xbc(F.silu(self._causal_conv(xBC_raw)))
+        scan = ssd_chunked(
             x.reshape(batch, seqlen, self.nheads, self.headdim), self._dt(dt), self._A(),
             B.reshape(batch, seqlen, self.ngroups, self.d_state), C.reshape(batch, seqlen, self.ngroups, self.d_state),
-            self.chunk_size, D=self.D, return_final_states=True)
+            self.chunk_size, D=self.D, return_final_states=return_final_states)
+        y, ssm_state = scan if return_final_states else (scan, None)
         out = self.out_proj(self.norm(y.reshape(batch, seqlen, self.d_inner), z))
         if not return_final_states:
             return out

@@ -19,7 +19,7 @@ states (b, h, p, n).
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple, Union
+from typing import Dict, Optional, Tuple, Union
 
 import torch
 import torch.nn.functional as F
@@ -61,22 +61,39 @@ def _add_skip(y: Tensor, x: Tensor, D: Optional[Tensor]) -> Tensor:
     if D is None:
         return y
     D = D.to(y.dtype)
-    return y + x * (D.unsqueeze(-1) if D.dim() == 1 else D)
+    return torch.addcmul(y, x, D.unsqueeze(-1) if D.dim() == 1 else D)
+
+
+_MASK_CACHE: Dict[Tuple[int, str], Tuple[Tensor, Tensor]] = {}
+
+
+def _tril_masks(T: int, device: torch.device) -> Tuple[Tensor, Tensor]:
+    """(strictly_lower, above_diagonal) boolean (T, T) masks, built once per (T, device): rebuilding them in
+    every call cost 6-10 % of a short-sequence forward. Read-only; never modify the returned tensors."""
+    key = (T, str(device))
+    masks = _MASK_CACHE.get(key)
+    if masks is None:
+        ones = torch.ones(T, T, dtype=torch.bool, device=device)
+        masks = _MASK_CACHE.setdefault(key, (ones.tril(-1), ones.triu(1)))
+    return masks
+
+
+def _lower_cumsums(log_decay: Tensor) -> Tensor:
+    """out[..., i, j] = sum_{k=j+1..i} a_k for i >= j and exactly 0 above the diagonal; (..., T) -> (..., T, T).
+
+    A masked cumulative sum rather than a difference of cumulative sums, so that entries stay accurate
+    when the running sum is large."""
+    strictly_lower, _ = _tril_masks(log_decay.shape[-1], log_decay.device)
+    return torch.where(strictly_lower, log_decay.unsqueeze(-1), log_decay.new_zeros(())).cumsum(dim=-2)
 
 
 def segsum(log_decay: Tensor) -> Tensor:
     """Pairwise segment sums: out[..., i, j] = sum_{k=j+1..i} a_k for i >= j, -inf above the diagonal.
 
-    Built with a masked cumulative sum instead of differencing the cumulative sum, so entries stay
-    accurate even when the running sum is large. a (..., T) -> (..., T, T); exp() of it is the
-    lower-triangular decay matrix of one chunk.
+    a (..., T) -> (..., T, T); exp() of it is the lower-triangular decay matrix of one chunk.
     """
-    T = log_decay.shape[-1]
-    rows = log_decay.unsqueeze(-1).expand(*log_decay.shape, T)  # rows[..., i, j] = a_i
-    strictly_lower = torch.ones(T, T, dtype=torch.bool, device=log_decay.device).tril(-1)
-    sums = rows.masked_fill(~strictly_lower, 0.0).cumsum(dim=-2)
-    causal = torch.ones(T, T, dtype=torch.bool, device=log_decay.device).tril(0)
-    return sums.masked_fill(~causal, float("-inf"))
+    _, above_diagonal = _tril_masks(log_decay.shape[-1], log_decay.device)
+    return _lower_cumsums(log_decay).masked_fill(above_diagonal, float("-inf"))
 
 
 def ssd_chunked(x: Tensor, dt: Tensor, A: Tensor, B: Tensor, C: Tensor, chunk_size: int,
@@ -88,7 +105,8 @@ def ssd_chunked(x: Tensor, dt: Tensor, A: Tensor, B: Tensor, C: Tensor, chunk_si
     initial_states (b, h, p, n) | None  ->  y (b, L, h, p) [, final_states (b, h, p, n)].
 
     L need not be a multiple of ``chunk_size``: the tail is zero-padded with dt = 0 (decay 1, no input),
-    which by causality changes neither the outputs nor the final state. Work is O(L * chunk_size); the
+    which by causality changes neither the outputs nor the final state. ``chunk_size`` is the longest chunk:
+    the ceil(L / chunk_size) chunks are evened out to minimise that padding. Work is O(L * chunk_size); the
     chunk size only trades Python/matmul overhead against the Q x Q intra-chunk blocks.
     """
     b, L, h, p, g, n = _check_shapes(x, dt, A, B, C, D, initial_states)
@@ -100,49 +118,72 @@ def ssd_chunked(x: Tensor, dt: Tensor, A: Tensor, B: Tensor, C: Tensor, chunk_si
         y = x.new_zeros(b, 0, h, p).to(out_dtype)
         final = (x.new_zeros(b, h, p, n) if initial_states is None else initial_states.to(dtype)).to(out_dtype)
         return (y, final) if return_final_states else y
-    Q = min(int(chunk_size), L)  # a sequence shorter than one chunk is one (unpadded) chunk
-    pad = (-L) % Q
-    if pad:
-        x = F.pad(x, (0, 0, 0, 0, 0, pad))
-        dt = F.pad(dt, (0, 0, 0, pad))
+    # As few chunks as chunk_size allows, evened out to pad as little as possible (L=70, chunk 64: 2 x 35,
+    # not 64 + 58 padding); a sequence shorter than one chunk is one unpadded chunk.
+    c = -(-L // int(chunk_size))
+    Q = -(-L // c)
+    pad = c * Q - L
+    r = h // g
+    x_dt = x * dt.unsqueeze(-1)  # (b, L, h, p)
+    log_decay = dt * A  # (b, L, h)
+    if pad:  # padding dt * x and dt * A with 0 is padding dt with 0
+        x_dt = F.pad(x_dt, (0, 0, 0, 0, 0, pad))
+        log_decay = F.pad(log_decay, (0, 0, 0, pad))
         B = F.pad(B, (0, 0, 0, 0, 0, pad))
         C = F.pad(C, (0, 0, 0, 0, 0, pad))
-    c, r = (L + pad) // Q, h // g
 
-    # Group-major layout (b, c, g, r, Q, .) lets the g groups' B/C broadcast over their r heads.
-    x_dt = (x * dt.unsqueeze(-1)).reshape(b, c, Q, g, r, p).permute(0, 1, 3, 4, 2, 5)
-    log_decay = (dt * A).reshape(b, c, Q, g, r).permute(0, 1, 3, 4, 2)  # (b, c, g, r, Q)
-    cum_decay = log_decay.cumsum(dim=-1)
-    B_g = B.reshape(b, c, Q, g, n).permute(0, 1, 3, 2, 4).unsqueeze(3)  # (b, c, g, 1, Q, n)
-    C_g = C.reshape(b, c, Q, g, n).permute(0, 1, 3, 2, 4).unsqueeze(3)
+    # Layout: time-major (b, c, Q, g, r, p) is x's own memory order. A group's r heads share B and C, so the
+    # matmuls against B/C fold those heads into one (r*p)-wide operand instead of broadcasting B/C r times;
+    # only the intra-chunk product needs the head-major (b, c, g, r, Q, .) layout.
+    x_dt = x_dt.reshape(b, c, Q, g, r, p)
+    log_decay = log_decay.reshape(b, c, Q, g, r)
+    cum_decay = log_decay.cumsum(dim=2)  # (b, c, Q, g, r)
+    B_g = B.reshape(b, c, Q, g, n).transpose(2, 3)  # (b, c, g, Q, n)
+    C_g = C.reshape(b, c, Q, g, n).transpose(2, 3)
 
-    # 1. Intra-chunk (diagonal blocks of M): (C_i . B_j) * decay(j -> i), applied to dt * x.
-    scores = (C_g @ B_g.transpose(-1, -2)) * torch.exp(segsum(log_decay))  # (b, c, g, r, Q, Q)
-    y = scores @ x_dt  # (b, c, g, r, Q, p)
+    # 1. Intra-chunk (diagonal blocks of M): (C_i . B_j) * decay(j -> i), applied to dt * x. The causal mask
+    #    goes on the per-group C.B (r times smaller than the per-head decays, whose upper triangle is exp(0)).
+    _, above_diagonal = _tril_masks(Q, x.device)
+    CB = (C_g @ B_g.transpose(-1, -2)).masked_fill_(above_diagonal, 0.0)  # (b, c, g, Q, Q)
+    decay = torch.exp(_lower_cumsums(log_decay.permute(0, 1, 3, 4, 2)))  # (b, c, g, r, Q, Q)
+    y_diag = (decay * CB.unsqueeze(3)) @ x_dt.permute(0, 1, 3, 4, 2, 5)  # (b, c, g, r, Q, p)
+    y_diag = y_diag.permute(0, 1, 4, 2, 3, 5)  # (b, c, Q, g, r, p) view
 
-    # 2. State each chunk hands on when started from zero: sum_j decay(j -> end) (dt x)_j B_j^T.
-    decay_to_end = torch.exp(cum_decay[..., -1:] - cum_decay).unsqueeze(-1)  # (b, c, g, r, Q, 1)
-    chunk_states = (x_dt * decay_to_end).transpose(-1, -2) @ B_g  # (b, c, g, r, p, n)
-
-    # 3. Inter-chunk recurrence over the c chunk boundaries (linear in L; c is small for the sizes PIE uses).
-    chunk_decay = torch.exp(cum_decay[..., -1])  # (b, c, g, r)
-    if initial_states is None:
-        state = x.new_zeros(b, g, r, p, n)
+    need_final = return_final_states
+    if c == 1 and initial_states is None and not need_final:  # one chunk from a zero state: nothing enters it
+        y = y_diag.reshape(b, Q, h, p)
     else:
-        state = initial_states.to(dtype).reshape(b, g, r, p, n)
-    entering = []
-    # unbind once: indexing [:, k] in the loop would make autograd write a full-size zero gradient per
-    # chunk, O(c^2) in the backward pass
-    for decay_k, states_k in zip(chunk_decay[..., None, None].unbind(1), chunk_states.unbind(1)):
-        entering.append(state)
-        state = state * decay_k + states_k
-    states_in = torch.stack(entering, dim=1)  # (b, c, g, r, p, n)
+        # 2. State each chunk hands on when started from zero: sum_j decay(j -> end) (dt x)_j B_j^T.
+        #    Only chunks that hand a state on (all but the last, unless the final state is wanted) need it.
+        last = c if need_final else c - 1
+        decay_to_end = torch.exp(cum_decay[:, :last, -1:] - cum_decay[:, :last]).unsqueeze(-1)  # (b,c',Q,g,r,1)
+        weighted = (x_dt[:, :last] * decay_to_end).reshape(b, last, Q, g, r * p).permute(0, 1, 3, 4, 2)
+        chunk_states = weighted @ B_g[:, :last]  # (b, c', g, r*p, n)
 
-    # 4. Contribution of the incoming state: decay(start -> i) * C_i . S_in.
-    y = y + (C_g @ states_in.transpose(-1, -2)) * torch.exp(cum_decay).unsqueeze(-1)
+        # 3.+4. Inter-chunk recurrence over the c chunk boundaries (linear in L; c is small for PIE's sizes),
+        #    each chunk adding the contribution of its incoming state, decay(start -> i) * C_i . S_in, to its
+        #    diagonal block. Chunk by chunk, so the c incoming states are never stacked into one tensor.
+        chunk_decay = torch.exp(cum_decay[:, :, -1]).reshape(b, c, g, r, 1, 1)
+        # unbind once: indexing [:, k] in the loop would make autograd write a full-size zero gradient per
+        # chunk, O(c^2) in the backward pass
+        y_chunks, C_chunks = y_diag.unbind(1), C_g.unbind(1)
+        enter_decay = torch.exp(cum_decay).unsqueeze(-1).unbind(1)  # (b, Q, g, r, 1) each
+        decays, states = chunk_decay.unbind(1), chunk_states.unbind(1)
+        state = None if initial_states is None else initial_states.to(dtype).reshape(b, g, r, p, n)
+        outputs = []
+        for k in range(c):
+            if state is None:  # zero incoming state
+                outputs.append(y_chunks[k])
+            else:
+                y_in = (C_chunks[k] @ state.reshape(b, g, r * p, n).transpose(-1, -2))  # (b, g, Q, r*p)
+                outputs.append(torch.addcmul(y_chunks[k], y_in.reshape(b, g, Q, r, p).transpose(1, 2),
+                                             enter_decay[k]))
+            if k < last:
+                states_k = states[k].reshape(b, g, r, p, n)
+                state = states_k if state is None else torch.addcmul(states_k, state, decays[k])
+        y = torch.stack(outputs, dim=1).reshape(b, c * Q, h, p)
 
-    y = y.permute(0, 1, 4, 2, 3, 5).reshape(b, c * Q, h, p)[:, :L]
-    y = _add_skip(y, x[:, :L], D).to(out_dtype)
+    y = _add_skip(y[:, :L], x, D).to(out_dtype)
     if return_final_states:
         return y, state.reshape(b, h, p, n).to(out_dtype)
     return y
