@@ -6,18 +6,11 @@ Drives straight ahead along the current heading at the current speed: pose k is
 
 from __future__ import annotations
 
-from typing import Optional
 
 import numpy as np
 
-from navsim_ext.compat import (
-    AbstractAgent,
-    AgentInput,
-    SensorConfig,
-    Trajectory,
-    TrajectorySampling,
-    abstract_agent_init_kwargs,
-)
+from navsim_ext.agents.rule_based_agent import RuleBasedAgent
+from navsim_ext.compat import AgentInput, Trajectory
 
 
 def constant_velocity_poses(speed: float, num_poses: int, interval_length: float) -> np.ndarray:
@@ -28,25 +21,8 @@ def constant_velocity_poses(speed: float, num_poses: int, interval_length: float
     return poses
 
 
-class ConstantVelocityAgent(AbstractAgent):
+class ConstantVelocityAgent(RuleBasedAgent):
     """Keeps the current speed and heading; needs no sensors and no training."""
-
-    requires_scene = False
-
-    def __init__(self, trajectory_sampling: Optional[TrajectorySampling] = None):
-        if trajectory_sampling is None:
-            trajectory_sampling = TrajectorySampling(time_horizon=4, interval_length=0.5)
-        super().__init__(**abstract_agent_init_kwargs(trajectory_sampling))
-        self._trajectory_sampling = trajectory_sampling  # NAVSIM v1's base class does not store it
-
-    def name(self) -> str:
-        return self.__class__.__name__
-
-    def initialize(self) -> None:
-        """Nothing to load."""
-
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.build_no_sensors()
 
     def compute_trajectory(self, agent_input: AgentInput) -> Trajectory:
         velocity = np.asarray(agent_input.ego_statuses[-1].ego_velocity, dtype=np.float64)

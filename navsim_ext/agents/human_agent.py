@@ -8,35 +8,14 @@ from __future__ import annotations
 
 from typing import Any, Optional
 
-from navsim_ext.compat import (
-    AbstractAgent,
-    AgentInput,
-    SensorConfig,
-    Trajectory,
-    TrajectorySampling,
-    abstract_agent_init_kwargs,
-)
+from navsim_ext.agents.rule_based_agent import RuleBasedAgent
+from navsim_ext.compat import AgentInput, Trajectory
 
 
-class HumanAgent(AbstractAgent):
+class HumanAgent(RuleBasedAgent):
     """Returns ``scene.get_future_trajectory(num_poses)`` of the scene being scored."""
 
     requires_scene = True
-
-    def __init__(self, trajectory_sampling: Optional[TrajectorySampling] = None):
-        if trajectory_sampling is None:
-            trajectory_sampling = TrajectorySampling(time_horizon=4, interval_length=0.5)
-        super().__init__(**abstract_agent_init_kwargs(trajectory_sampling, requires_scene=True))
-        self._trajectory_sampling = trajectory_sampling  # NAVSIM v1's base class does not store it
-
-    def name(self) -> str:
-        return self.__class__.__name__
-
-    def initialize(self) -> None:
-        """Nothing to load."""
-
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.build_no_sensors()
 
     def compute_trajectory(self, agent_input: AgentInput, scene: Optional[Any] = None) -> Trajectory:
         if scene is None:

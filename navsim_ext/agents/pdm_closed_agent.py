@@ -12,29 +12,14 @@ from typing import Any, Optional
 import numpy as np
 
 from navsim_ext.common.se2 import absolute_to_relative_poses
-from navsim_ext.compat import AbstractAgent, AgentInput, SensorConfig, Trajectory, TrajectorySampling
-from navsim_ext.compat import abstract_agent_init_kwargs
+from navsim_ext.agents.rule_based_agent import RuleBasedAgent
+from navsim_ext.compat import AgentInput, Trajectory
 
 
-class PDMClosedAgent(AbstractAgent):
+class PDMClosedAgent(RuleBasedAgent):
     """Runs PDM-Closed once per scene at t0 and returns its plan at ``trajectory_sampling`` (default 8 x 0.5 s)."""
 
     requires_scene = True
-
-    def __init__(self, trajectory_sampling: Optional[TrajectorySampling] = None):
-        if trajectory_sampling is None:
-            trajectory_sampling = TrajectorySampling(time_horizon=4, interval_length=0.5)
-        super().__init__(**abstract_agent_init_kwargs(trajectory_sampling, requires_scene=True))
-        self._trajectory_sampling = trajectory_sampling
-
-    def name(self) -> str:
-        return self.__class__.__name__
-
-    def initialize(self) -> None:
-        """Nothing to load."""
-
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.build_no_sensors()
 
     def compute_trajectory(self, agent_input: AgentInput, scene: Optional[Any] = None) -> Trajectory:
         if scene is None:
