@@ -6,7 +6,6 @@ Drives straight ahead along the current heading at the current speed: pose k is
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from navsim_ext.agents.rule_based_agent import RuleBasedAgent
