@@ -45,7 +45,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--test-maps", default="", help="hold out these map locations as the test split instead")
     p.add_argument("--workers", type=int, default=2, help="processes for generation and caching")
     p.add_argument("--pie-preset", default="small")
-    p.add_argument("--pie-minutes", type=float, default=60.0, help="PIE training wall-time budget")
+    p.add_argument("--pie-minutes", type=float, default=60.0,
+                   help="PIE training wall-time budget (constant lr); ignored when --pie-steps is given")
+    p.add_argument("--pie-steps", type=int, default=0,
+                   help="PIE training budget in optimiser steps (warm-up + cosine lr): the same result whatever "
+                        "else runs on the machine; 0 = use --pie-minutes")
+    p.add_argument("--pie-warmup-steps", type=int, default=100)
     p.add_argument("--pie-batch-size", type=int, default=8)
     p.add_argument("--pie-lr", type=float, default=2e-4)
     p.add_argument("--ego-epochs", type=int, default=50)
@@ -76,7 +81,8 @@ def main(argv=None) -> int:
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
                          workers=args.workers, pie_preset=args.pie_preset, pie_minutes=args.pie_minutes,
-                         pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs)
+                         pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
+                         pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)

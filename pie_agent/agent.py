@@ -3,11 +3,12 @@
 
 Inputs: current ``cam_l0``/``cam_f0``/``cam_r0`` + ``lidar_pc`` (:mod:`pie_agent.features`); targets:
 :mod:`pie_agent.targets`. Optimiser: AdamW, lr 2e-4, weight decay 0.01 (paper Sec. IV-A; ``PIEConfig.lr`` /
-``weight_decay``), optional per-epoch cosine schedule. See docs/pie_agent.md.
+``weight_decay``), optional per-epoch cosine or per-step warm-up + cosine schedule. See docs/pie_agent.md.
 """
 from __future__ import annotations
 
 import contextlib
+import math
 import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Union
@@ -32,7 +33,7 @@ from pie_agent.loss import pie_loss
 from pie_agent.targets import PIETargetBuilder
 
 CURRENT_FRAME = [3]  # NAVSIM's 4 history frames: index 3 is the current one
-SCHEDULERS = ("none", "cosine")
+SCHEDULERS = ("none", "cosine", "warmup_cosine")
 CONFIG_CHECKPOINT_KEY = "pie_config"  # written into Lightning checkpoints by PIEConfigCheckpointCallback
 
 
@@ -92,6 +93,18 @@ def _stored_config_diff(path: str, config: PIEConfig) -> str:
     return f"; the checkpoint was trained with {', '.join(diff)}" if diff else ""
 
 
+def warmup_cosine_factor(warmup_steps: int, total_steps: int, min_ratio: float):
+    """lr multiplier of step s: linear 0 -> 1 over ``warmup_steps``, then cosine 1 -> ``min_ratio`` at
+    ``total_steps`` (held there after)."""
+    def factor(step: int) -> float:
+        if step < warmup_steps:
+            return (step + 1) / warmup_steps
+        progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
+        return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+    return factor
+
+
 class PIEAgent(AbstractAgent):
     """NAVSIM agent wrapping :class:`pie_agent.model.pie.PIEModel`; ``initialize()`` loads ``checkpoint_path``."""
 
@@ -104,6 +117,9 @@ class PIEAgent(AbstractAgent):
         checkpoint_path: Optional[str] = None,
         scheduler: str = "cosine",
         scheduler_epochs: int = 100,
+        scheduler_steps: int = 0,
+        warmup_steps: int = 0,
+        min_lr_ratio: float = 0.05,
         device: str = "cpu",
         inference_seed: Optional[int] = 0,
         require_map: bool = True,
@@ -123,6 +139,11 @@ class PIEAgent(AbstractAgent):
         self._checkpoint_path = checkpoint_path
         self._scheduler = scheduler
         self._scheduler_epochs = int(scheduler_epochs)
+        if scheduler == "warmup_cosine" and int(scheduler_steps) <= int(warmup_steps):
+            raise ValueError(f"PIEAgent: scheduler 'warmup_cosine' needs scheduler_steps > warmup_steps, got "
+                             f"{scheduler_steps} and {warmup_steps}")
+        self._scheduler_steps, self._warmup_steps = int(scheduler_steps), int(warmup_steps)
+        self._min_lr_ratio = float(min_lr_ratio)
         self._device_name = device
         self._inference_seed = inference_seed
         self._require_map = require_map
@@ -187,6 +208,10 @@ class PIEAgent(AbstractAgent):
         optimizer = torch.optim.AdamW(parameters, lr=self.config.lr, weight_decay=self.config.weight_decay)
         if self._scheduler == "none":
             return optimizer
+        if self._scheduler == "warmup_cosine":  # per optimiser step: for short budgets counted in steps
+            factor = warmup_cosine_factor(self._warmup_steps, self._scheduler_steps, self._min_lr_ratio)
+            scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+            return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(1, self._scheduler_epochs))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
 

@@ -52,11 +52,15 @@ class PipelineConfig:
     pie_minutes: float = 60.0
     pie_batch_size: int = 8
     pie_lr: float = 2e-4
+    pie_steps: int = 0  # > 0: a step budget with warm-up + cosine lr instead of the pie_minutes wall-time budget
+    pie_warmup_steps: int = 0
     ego_epochs: int = 50
 
     def __post_init__(self) -> None:
         if self.train_scenes < 1 or self.test_scenes < 1:
             raise ValueError(f"need at least one training and one test scene, got {self.train_scenes} / {self.test_scenes}")
+        if self.pie_steps < 0 or self.pie_warmup_steps < 0:
+            raise ValueError(f"--pie-steps / --pie-warmup-steps must be >= 0, got {self.pie_steps} / {self.pie_warmup_steps}")
         if self.pie_minutes <= 0:
             raise ValueError(f"--pie-minutes must be positive, got {self.pie_minutes}")
         if self.sensor_frames not in ("all", "history"):
@@ -148,7 +152,8 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
 def _agent_extra(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
-    return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size)
+    return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
+                         steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps)
 
 
 def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:
@@ -263,7 +268,8 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
                                       resume=ckpt))
 
         settings = {"overrides": _agent_extra(cfg, name, anchors["path"]), "seed": cfg.seed}
-        budget = f" ({cfg.pie_minutes:g} min budget)" if name == "pie" else f" ({cfg.ego_epochs} epochs)"
+        budget = (f" ({cfg.pie_steps} steps)" if cfg.pie_steps else f" ({cfg.pie_minutes:g} min budget)") \
+            if name == "pie" else f" ({cfg.ego_epochs} epochs)"
         trained = runner.run(f"train_{name}", settings, [f"features_{name}", "anchors"], [cfg.work / agent], fit,
                              title=f"train {name}{budget}")
         training[name] = {**trained, "caching_s": cached.get("caching_s")}

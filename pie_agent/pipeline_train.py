@@ -9,6 +9,7 @@ a killed run resumes from ``checkpoints/last.ckpt`` (Lightning restores the epoc
 from __future__ import annotations
 
 import csv
+import os
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
@@ -54,12 +55,29 @@ def cache_features(cfg, workers: int) -> Dict[str, Any]:
             "caching_s": round(time.perf_counter() - start, 1)}
 
 
+def training_threads() -> int:
+    """Cores this process may use: the pipeline's scripts set OMP_NUM_THREADS=1 for their worker pools, which
+    would leave torch's training step on one core (measured: 2.1 s vs 1.5 s per PIE small step on 2 cores)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def train(cfg) -> Dict[str, Any]:
-    """``run_training(cfg)`` -> checkpoint path, steps, epochs, first/last epoch loss, seconds."""
+    """``run_training(cfg)`` with torch on every available core -> checkpoint path, steps, epochs, first/last
+    epoch loss, seconds."""
+    import torch
+
     from navsim_ext.cli.run_training import run_training
 
     start = time.perf_counter()
-    run = run_training(cfg)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(training_threads())
+    try:
+        run = run_training(cfg)
+    finally:
+        torch.set_num_threads(threads)
     final = Path(run.checkpoint_dir) / FINAL_CHECKPOINT
     run.trainer.save_checkpoint(str(final))  # full state: resuming from it stops at once (budget spent)
     epoch_losses = [float(row["train/loss_epoch"]) for row in metrics_rows(run.output_dir)
@@ -69,7 +87,7 @@ def train(cfg) -> Dict[str, Any]:
             "train_loss_epoch_last": epoch_losses[-1] if epoch_losses else None,
             "training_s": round(time.perf_counter() - start, 1), "steps": int(run.trainer.global_step),
             "epochs": int(run.trainer.current_epoch), "train_samples": len(run.train_data),
-            "val_samples": len(run.val_data)}
+            "val_samples": len(run.val_data), "torch_threads": training_threads()}
 
 
 def last_checkpoint(work: Path, agent: str) -> Optional[str]:
@@ -84,11 +102,19 @@ def ego_mlp_overrides(epochs: int) -> List[str]:
 
 
 def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_size: int,
-                  visualization_every_n_steps: int = 100) -> List[str]:
-    """PIE small preset under a wall-time budget (``max_time``), constant lr, one checkpoint kept."""
+                  visualization_every_n_steps: int = 100, steps: int = 0, warmup_steps: int = 0) -> List[str]:
+    """PIE under a budget, one checkpoint kept: ``steps`` > 0 trains that many optimiser steps with a per-step
+    warm-up + cosine lr (reproducible whatever else runs on the machine); otherwise ``minutes`` of wall time
+    (``max_time``) at a constant lr."""
+    if steps > 0:
+        budget = ["trainer.params.max_epochs=-1", f"+trainer.params.max_steps={steps}",
+                  "agent.scheduler=warmup_cosine", f"agent.scheduler_steps={steps}",
+                  f"agent.warmup_steps={min(warmup_steps, steps - 1)}"]
+    else:
+        budget = ["agent.scheduler=none", "trainer.params.max_epochs=10000",
+                  f"+trainer.params.max_time={{minutes: {minutes}}}"]
     return [f"agent.config.preset={preset}", f"agent.config.anchor_path={anchors}", f"agent.config.lr={lr}",
-            "agent.scheduler=none", f"agent.visualization_every_n_steps={visualization_every_n_steps}",
-            "trainer.params.max_epochs=10000", f"+trainer.params.max_time={{minutes: {minutes}}}",
+            *budget, f"agent.visualization_every_n_steps={visualization_every_n_steps}",
             f"dataloader.params.batch_size={batch_size}", "dataloader.params.num_workers=1",
             "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
 

@@ -28,7 +28,9 @@ def select_vehicles(boxes: np.ndarray, names, velocities: np.ndarray, max_agents
     Vehicles whose centre lies in the square of half-size ``radius``, sorted by distance to the ego.
     """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    velocities = np.asarray(velocities, dtype=np.float64).reshape(len(boxes), -1)
+    velocities = np.asarray(velocities, dtype=np.float64)
+    # A frame without annotations may store its velocities as (0,): reshape(0, -1) is ambiguous.
+    velocities = velocities.reshape(len(boxes), -1) if len(boxes) else np.zeros((0, 3))
     is_vehicle = np.asarray([str(n) == "vehicle" for n in names], dtype=bool)
     inside = (np.abs(boxes[:, 0]) <= radius) & (np.abs(boxes[:, 1]) <= radius)
     keep = np.flatnonzero(is_vehicle & inside)

@@ -8,6 +8,7 @@ import json
 import math
 
 import numpy as np
+import torch
 import pytest
 
 from pie_agent.cli.demo import build_parser
@@ -225,3 +226,28 @@ def test_demo_defaults_and_config_validation():
     with pytest.raises(ValueError, match="sensor-frames"):
         PipelineConfig(out="x", sensor_frames="some")
     assert not math.isclose(PipelineConfig(out="x").pie_minutes, 0.0)
+
+
+def test_pie_training_budget_overrides_compose_with_the_hydra_tree(tmp_path):
+    from hydra import compose, initialize_config_module
+    from hydra.utils import instantiate
+
+    from pie_agent.pipeline_train import pie_overrides
+
+    steps = pie_overrides("tiny", str(tmp_path / "a.npz"), 1e-3, 60.0, 4, steps=50, warmup_steps=80)
+    timed = pie_overrides("tiny", str(tmp_path / "a.npz"), 1e-3, 2.5, 4)
+    assert not any("max_time" in o for o in steps) and not any("max_steps" in o for o in timed)
+    with pytest.raises(ValueError, match="pie-steps"):
+        PipelineConfig(out="x", pie_steps=-1)
+    for overrides in (steps, timed):
+        with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
+            cfg = compose(config_name="default_training",
+                          overrides=["agent=pie_agent_small", *[o for o in overrides if "anchor_path" not in o]])
+        agent = instantiate(cfg.agent)
+        result = agent.get_optimizers()
+        if overrides is steps:  # step budget: per-step warm-up (clipped below the budget) + cosine
+            assert cfg.trainer.params.max_steps == 50 and cfg.trainer.params.max_epochs == -1
+            assert result["lr_scheduler"]["interval"] == "step" and agent._warmup_steps == 49
+        else:  # wall-time budget: constant lr
+            assert cfg.trainer.params.max_time == {"minutes": 2.5}
+            assert isinstance(result, torch.optim.Optimizer)

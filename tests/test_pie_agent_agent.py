@@ -120,6 +120,24 @@ def test_optimizer_is_paper_adamw_and_scheduler_configurable():
         PIEAgent(config=TINY, scheduler="step")
 
 
+def test_warmup_cosine_schedule_steps_per_optimiser_step():
+    result = PIEAgent(config={"preset": "tiny", "lr": 1e-3}, scheduler="warmup_cosine", scheduler_steps=10,
+                      warmup_steps=2, min_lr_ratio=0.1).get_optimizers()
+    assert result["lr_scheduler"]["interval"] == "step"
+    optimizer, scheduler = result["optimizer"], result["lr_scheduler"]["scheduler"]
+    lrs = []
+    for _ in range(12):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert lrs[0] == pytest.approx(5e-4) and lrs[1] == pytest.approx(1e-3)  # linear warm-up over 2 steps
+    assert all(a >= b for a, b in zip(lrs[1:], lrs[2:]))  # then never increases
+    assert lrs[6] == pytest.approx(1e-4 + 0.9e-3 * 0.5)  # cosine midpoint: half-way between peak and floor
+    assert lrs[10] == pytest.approx(1e-4) and lrs[11] == pytest.approx(1e-4)  # floor at and after the end
+    with pytest.raises(ValueError, match="scheduler_steps > warmup_steps"):
+        PIEAgent(config=TINY, scheduler="warmup_cosine", scheduler_steps=5, warmup_steps=5)
+
+
 def test_non_finite_prediction_is_never_returned(world, monkeypatch):
     use_world_maps(monkeypatch, world)
     agent = PIEAgent(config=TINY)

@@ -155,6 +155,13 @@ def test_vehicle_selection_and_action_label():
         [0, 1, 2, -1, -1]
 
 
+def test_vehicle_selection_of_a_frame_without_annotations():
+    # The loader gives an empty frame (0, 7) boxes and (0, 3) velocities; reshape(0, -1) would raise.
+    states, labels, agent_velocities = select_vehicles(np.zeros((0, 7)), [], np.zeros((0, 3)), 4, 32.0)
+    assert states.shape == (4, 5) and agent_velocities.shape == (4, 2) and not labels.any()
+    assert not states.any() and not agent_velocities.any()
+
+
 def test_box_rasterisation_uses_transfuser_pixel_convention():
     canvas = np.zeros((128, 256), dtype=np.int64)
     rasterize_boxes(canvas, np.array([[10.0, 5.0, 0, 4.0, 2.0, 1.5, 0.0]]), ["vehicle"], 32.0)

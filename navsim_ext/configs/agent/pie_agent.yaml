@@ -15,8 +15,11 @@ config:
   lr: 2.0e-4             # AdamW (paper Sec. IV-A)
   weight_decay: 0.01
 checkpoint_path: null    # Lightning checkpoint (or plain state dict) loaded by initialize()
-scheduler: cosine        # cosine (per epoch, to scheduler_epochs) | none
+scheduler: cosine        # cosine (per epoch, to scheduler_epochs) | warmup_cosine (per step) | none
 scheduler_epochs: ${oc.select:trainer.params.max_epochs,100}
+scheduler_steps: 0       # warmup_cosine: steps of the whole schedule (> warmup_steps)
+warmup_steps: 0
+min_lr_ratio: 0.05       # warmup_cosine: final lr / peak lr
 device: cpu              # inference device for initialize()/compute_trajectory: cpu | cuda | auto
 inference_seed: 0        # fixed diffusion noise per call (null = random each call)
 require_map: true        # BEV semantic targets need the map; false = boxes only
