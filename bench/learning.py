@@ -4,14 +4,15 @@ baselines with our PDM scorer (issue #8, "bench/learning.py").
 A thin CLI over :mod:`pie_agent.pipeline` (the demo, ``python -m pie_agent.cli.demo``, runs the same steps):
 generate a world (train + held-out test logs, split by log-name hash or ``--test-maps``) -> cluster the three
 anchor sets on the training logs -> metric caches (v2 for EPDMS, v1 for PDMS) of the test logs -> feature
-caches -> train the ego-status MLP and PIE (``--pie-minutes`` of training wall time, caching excluded) with
+caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with warm-up + cosine lr, or
+``--pie-minutes`` of wall time at a constant lr; caching excluded; torch on every core) with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
 EPDMS and PDMS. Prints a table and writes ``bench/results/<--result-name>.json``. Every step is resumable:
 rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
-    OMP_NUM_THREADS=1 python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 \
-        --pie-minutes 60                                   # the issue's run (hours on 2 CPU cores)
+    python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 \
+        --pie-steps 2400 --pie-warmup-steps 100 --pie-lr 1e-3   # the committed run: ~60 min of PIE training on 2 cores
     python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
         --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
 """
@@ -54,6 +55,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pie-batch-size", type=int, default=8)
     p.add_argument("--pie-lr", type=float, default=2e-4)
     p.add_argument("--ego-epochs", type=int, default=50)
+    p.add_argument("--inference-starts", default="",
+                   help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
+                        "with PIEConfig.inference_start_timestep changed (the paper starts at 8)")
+    p.add_argument("--mlp-head-ablation", action="store_true",
+                   help="also train and score PIE with the Transfuser MLP head instead of the diffusion head "
+                        "(same preset, budget and cache)")
     p.add_argument("--result-name", default="learning")
     return p.parse_args(argv)
 
@@ -71,6 +78,58 @@ def table(scores: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], runner, step: str,
+             upstream: str = "train_pie") -> Dict[str, Any]:
+    """Extra PIE rows: for each name, a PIEConfig override mapping (+ optional ``checkpoint``) -> test
+    trajectories with ``compute_trajectory`` -> EPDMS and PDMS with the core run's caches."""
+    import numpy as np
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    from navsim_ext.compat import SceneLoader
+    from pie_agent.agent import PIEAgent
+    from pie_agent.pipeline import score_files, split_filter
+
+    def run(resume: bool) -> Dict[str, Any]:
+        loader, files = None, {}
+        for name, variant in variants.items():
+            overrides = {k: v for k, v in variant.items() if k != "checkpoint"}
+            agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
+                             checkpoint_path=variant.get("checkpoint", core["training"]["pie"]["checkpoint"]))
+            agent.initialize()
+            if loader is None:
+                loader = SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
+                                     instantiate(split_filter(cfg.root, "test")), sensor_config=agent.get_sensor_config())
+            poses = [agent.compute_trajectory(loader.get_agent_input_from_token(token)).poses
+                     for token in tqdm(loader.tokens, desc=f"test trajectories: {name}", unit="scene")]
+            files[name] = str(cfg.work / f"trajectories_{name}.npz")
+            np.savez(files[name], tokens=np.asarray(loader.tokens), poses=np.stack(poses).astype(np.float64),
+                     interval_length=0.5)
+        return score_files(cfg, files, resume)
+
+    return runner.run(step, {"variants": variants}, [upstream, "metric_caches"],
+                      [cfg.work / f"score_{n}_{v}" for n in variants for v in ("v2", "v1")], run,
+                      title=f"extra PIE rows: {', '.join(variants)}")
+
+
+def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
+    """Ablation: the same small preset and budget with the Transfuser MLP trajectory head instead of the
+    truncated-diffusion head (everything else - BDM, RED, A-Head, AMI, velocity head - unchanged)."""
+    from pie_agent.pipeline import TRAINED, _agent_extra, split_filter
+    from pie_agent.pipeline_train import last_checkpoint, train, training_cfg
+
+    agent, experiment = TRAINED["pie"], "pie_mlp_head"
+    extra = _agent_extra(cfg, "pie", core["anchors"]["path"]) + ["+agent.config.diffusion_head=false"]
+
+    def fit(resume: bool) -> Dict[str, Any]:
+        return train(training_cfg(cfg.root, cfg.work, agent, split_filter(cfg.root, "train"), extra,
+                                  resume=last_checkpoint(cfg.work, experiment) if resume else None,
+                                  experiment=experiment))
+
+    return runner.run("train_pie_mlp_head", {"overrides": extra, "seed": cfg.seed}, ["features_pie", "anchors"],
+                      [cfg.work / experiment], fit, title="train PIE with the MLP head (ablation, same budget)")
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
@@ -86,19 +145,34 @@ def main(argv=None) -> int:
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)
-    started = time.perf_counter()
-    runner = StepRunner(out, total_steps=CORE_STEPS)
+    started, load_start = time.perf_counter(), os.getloadavg()
+    starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
+    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + 2 * args.mlp_head_ablation)
     core = run_core(cfg, runner)
-    print(table(core["scores"]))
+    ablation: Dict[str, Any] = {}
+    if starts:
+        ablation.update(pie_rows(cfg, core, {f"pie_t{k}": {"inference_start_timestep": k} for k in starts}, runner,
+                                 "inference_ablation"))
+    if args.mlp_head_ablation:
+        mlp = train_mlp_head(cfg, core, runner)
+        core["training"]["pie_mlp_head"] = mlp
+        ablation.update(pie_rows(cfg, core, {"pie_mlp_head": {"diffusion_head": False, "checkpoint": mlp["checkpoint"]}},
+                                 runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
+    print(table({**core["scores"], **ablation}))
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     print(runner.timing_table())
     result = {
         "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                                             "torch": torch.__version__, "note": "shared, contended CPU"},
+                                             "torch": torch.__version__, "python": platform.python_version(),
+                                             "load_average_start_end": [round(load_start[0], 2),
+                                                                        round(os.getloadavg()[0], 2)]},
         "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
-        "scores": core["scores"], "steps": runner.timings, "total_s": round(time.perf_counter() - started, 1),
+        "scores": core["scores"], "ablations": ablation, "steps": runner.timings,
+        # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
+        "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
+        "this_invocation_s": round(time.perf_counter() - started, 1),
     }
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{args.result_name}.json"

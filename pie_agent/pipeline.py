@@ -75,8 +75,9 @@ class PipelineConfig:
         return Path(self.out).resolve() / "runs"
 
     def world_settings(self) -> Dict[str, Any]:
-        return {k: getattr(self, k) for k in ("train_scenes", "test_scenes", "seed", "image_size", "test_maps",
-                                              "sensor_frames")}
+        # "split": exact test-log counts (worlds written with the older hash-fraction split are regenerated)
+        return {"split": "exact_count", **{k: getattr(self, k) for k in ("train_scenes", "test_scenes", "seed",
+                                                                          "image_size", "test_maps", "sensor_frames")}}
 
 
 def split_filter(root: Path, name: str) -> Dict[str, Any]:
@@ -95,6 +96,7 @@ def generate_world(cfg: PipelineConfig) -> Dict[str, Any]:
     total = cfg.train_scenes + cfg.test_scenes
     generate(GeneratorConfig(out_dir=str(cfg.root), num_scenes=total, seed=cfg.seed,
                              image_size=parse_image_size(cfg.image_size), test_fraction=cfg.test_scenes / total,
+                             test_logs=None if cfg.test_maps else cfg.test_scenes,
                              test_maps=tuple(m for m in cfg.test_maps.split(",") if m),
                              sensor_frames=cfg.sensor_frames), workers=cfg.workers, progress=True)
     world = json.loads((cfg.root / "metadata" / "summary.json").read_text())

@@ -18,13 +18,14 @@ FINAL_CHECKPOINT = "last.ckpt"  # the weights the agents load
 
 
 def training_cfg(root: Path, work: Path, agent: str, scene_filter: Mapping[str, Any], extra: Sequence[str],
-                 resume: Optional[str] = None):
-    """Compose ``default_training`` for ``agent`` on the synthetic world at ``root``; run dir ``work/<agent>/run``."""
+                 resume: Optional[str] = None, experiment: Optional[str] = None):
+    """Compose ``default_training`` for ``agent`` on the synthetic world at ``root``; run dir
+    ``work/<experiment>/run`` (experiment defaults to the agent's name; the feature cache is per agent)."""
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
     overrides = [f"openscene_data_root={root}", f"navsim_exp_root={work}", "train_test_split=synthetic",
-                 f"agent={agent}", f"experiment_name={agent}", "experiment_uid=run", "val_log_fraction=0.05",
+                 f"agent={agent}", f"experiment_name={experiment or agent}", "experiment_uid=run", "val_log_fraction=0.05",
                  "trainer.params.enable_progress_bar=true", *extra]
     with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
         cfg = compose(config_name="default_training", overrides=overrides)
@@ -90,9 +91,9 @@ def train(cfg) -> Dict[str, Any]:
             "val_samples": len(run.val_data), "torch_threads": training_threads()}
 
 
-def last_checkpoint(work: Path, agent: str) -> Optional[str]:
-    """``work/<agent>/run/checkpoints/last.ckpt`` if a previous (killed) run left one, else None."""
-    path = Path(work) / agent / "run" / "checkpoints" / "last.ckpt"
+def last_checkpoint(work: Path, experiment: str) -> Optional[str]:
+    """``work/<experiment>/run/checkpoints/last.ckpt`` if a previous (killed) run left one, else None."""
+    path = Path(work) / experiment / "run" / "checkpoints" / "last.ckpt"
     return str(path) if path.is_file() else None
 
 

@@ -106,3 +106,24 @@ def test_metadata_summary_lists_shares(data):
     assert summary["num_scenes"] == len(rows) == 6
     for key in ("lead_brakes_or_red_light", "blocked_lane", "crossing_pedestrian", "turn_left", "turn_right"):
         assert 0.0 <= summary["shares"][key] <= 1.0
+
+
+def test_exact_test_log_count_split_is_order_independent():
+    from types import SimpleNamespace
+
+    from navsim_ext.synthetic.splits import assign_splits
+
+    rows = [{"log_name": f"log-{i:04d}", "map_location": "town"} for i in range(230)]
+    cfg = SimpleNamespace(test_maps=(), test_fraction=0.13, test_logs=30)
+    assign_splits(cfg, rows)
+    test = {r["log_name"] for r in rows if r["split"] == "test"}
+    assert len(test) == 30 and sum(r["split"] == "train" for r in rows) == 200
+    shuffled = [dict(r) for r in reversed(rows)]
+    assign_splits(cfg, shuffled)
+    assert {r["log_name"] for r in shuffled if r["split"] == "test"} == test
+    # without test_logs the per-log hash rule stands; its count only approximates the fraction
+    fraction = SimpleNamespace(test_maps=(), test_fraction=0.13, test_logs=None)
+    assign_splits(fraction, rows)
+    assert 0 < sum(r["split"] == "test" for r in rows) < 230
+    with pytest.raises(ValueError, match="test_logs=231"):
+        assign_splits(SimpleNamespace(test_maps=(), test_fraction=0.1, test_logs=231), rows)

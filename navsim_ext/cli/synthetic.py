@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-lidar", action="store_true", help="skip LiDAR point clouds")
     p.add_argument("--maps", default=",".join(MAP_NAMES), help="comma-separated map locations to use")
     p.add_argument("--test-fraction", type=float, default=0.2, help="share of logs in the test split (by log-name hash)")
+    p.add_argument("--test-logs", type=int, default=None,
+                   help="exactly this many test logs (the smallest log-name hashes) instead of --test-fraction")
     p.add_argument("--test-maps", default="", help="comma-separated map locations held out as the test split instead")
     p.add_argument("--workers", type=int, default=1, help="worker processes (output does not depend on it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -55,6 +57,8 @@ def config_from_args(args: argparse.Namespace) -> GeneratorConfig:
     unknown = [m for m in maps if m not in MAP_NAMES]
     if unknown:
         raise SystemExit(f"--maps: unknown map locations {unknown}; known: {', '.join(MAP_NAMES)}")
+    if args.test_logs is not None and not 0 <= args.test_logs <= args.scenes:
+        raise SystemExit(f"--test-logs must be in [0, --scenes={args.scenes}], got {args.test_logs}")
     try:
         size = parse_image_size(args.image_size)
     except ValueError as err:
@@ -63,7 +67,7 @@ def config_from_args(args: argparse.Namespace) -> GeneratorConfig:
         out_dir=args.out, num_scenes=args.scenes, seed=args.seed, image_size=size, split_name=args.split_name,
         scenes_per_log=args.scenes_per_log, cameras=not args.no_cameras, lidar=not args.no_lidar,
         lidar_pattern=LidarPattern(rings=rings, azimuths=azimuths), map_names=maps,
-        test_fraction=args.test_fraction, test_maps=tuple(m for m in args.test_maps.split(",") if m),
+        test_fraction=args.test_fraction, test_logs=args.test_logs, test_maps=tuple(m for m in args.test_maps.split(",") if m),
         sensor_frames=args.sensor_frames)
 
 

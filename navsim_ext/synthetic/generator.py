@@ -59,6 +59,7 @@ class GeneratorConfig:
     lidar_pattern: LidarPattern = field(default_factory=LidarPattern)
     map_names: Tuple[str, ...] = MAP_NAMES
     test_fraction: float = 0.2
+    test_logs: Optional[int] = None  # exactly this many test logs (smallest split hash) instead of test_fraction
     test_maps: Tuple[str, ...] = ()
     sensor_frames: str = "all"  # "history": only frames that are a history frame of some scene window
 

@@ -16,11 +16,32 @@ SHARE_KEYS = ("lead_brakes", "red_light_ahead", "lead_brakes_or_red_light", "blo
 MINI_MAX_LOGS = 20
 
 
+def _split_rank(log_name: str) -> int:
+    return int(hex_token(log_name, "split"), 16)
+
+
 def assign_split(cfg, row: dict) -> str:
-    """"test" for logs on ``cfg.test_maps`` or whose log-name hash falls in ``test_fraction``, else "train"."""
+    """"test" for logs on ``cfg.test_maps`` or whose log-name hash falls in ``test_fraction``, else "train"
+    (the per-log rule; :func:`assign_splits` applies ``cfg.test_logs`` when set)."""
     if cfg.test_maps:
         return "test" if row["map_location"] in cfg.test_maps else "train"
-    return "test" if int(hex_token(row["log_name"], "split"), 16) % 1000 < cfg.test_fraction * 1000 else "train"
+    return "test" if _split_rank(row["log_name"]) % 1000 < cfg.test_fraction * 1000 else "train"
+
+
+def assign_splits(cfg, rows: List[dict]) -> None:
+    """Set ``row["split"]``. With ``cfg.test_logs`` = n (and no ``test_maps``) exactly the n logs of smallest
+    split hash are "test" - a fixed count, still independent of generation order; else :func:`assign_split`."""
+    n = getattr(cfg, "test_logs", None)
+    if n is None or cfg.test_maps:
+        for row in rows:
+            row["split"] = assign_split(cfg, row)
+        return
+    logs = sorted({r["log_name"] for r in rows}, key=lambda name: (_split_rank(name), name))
+    if not 0 <= n <= len(logs):
+        raise ValueError(f"test_logs={n}: the world has {len(logs)} logs")
+    test = set(logs[:n])
+    for row in rows:
+        row["split"] = "test" if row["log_name"] in test else "train"
 
 
 def _filter_yaml(cfg, comment: str, log_names: List[str]) -> str:
@@ -37,8 +58,7 @@ def _filter_yaml(cfg, comment: str, log_names: List[str]) -> str:
 def write_splits(cfg, rows: List[dict]) -> Dict[str, str]:
     root = os.path.join(cfg.out_dir, "splits")
     os.makedirs(root, exist_ok=True)
-    for row in rows:
-        row["split"] = assign_split(cfg, row)
+    assign_splits(cfg, rows)
     train = [r["log_name"] for r in rows if r["split"] == "train"]
     test = [r["log_name"] for r in rows if r["split"] == "test"]
     mini = sorted(set(test))[:max(1, min(MINI_MAX_LOGS, len(set(test)) // 4))] if test else []
