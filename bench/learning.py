@@ -82,13 +82,10 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
              upstream: str = "train_pie") -> Dict[str, Any]:
     """Extra PIE rows: for each name, a PIEConfig override mapping (+ optional ``checkpoint``) -> test
     trajectories with ``compute_trajectory`` -> EPDMS and PDMS with the core run's caches."""
-    import numpy as np
-    from hydra.utils import instantiate
     from tqdm import tqdm
 
-    from navsim_ext.compat import SceneLoader
     from pie_agent.agent import PIEAgent
-    from pie_agent.pipeline import score_files, split_filter
+    from pie_agent.pipeline import save_trajectories, score_files, test_loader
 
     def run(resume: bool) -> Dict[str, Any]:
         loader, files = None, {}
@@ -97,14 +94,10 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
             agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
                              checkpoint_path=variant.get("checkpoint", core["training"]["pie"]["checkpoint"]))
             agent.initialize()
-            if loader is None:
-                loader = SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
-                                     instantiate(split_filter(cfg.root, "test")), sensor_config=agent.get_sensor_config())
+            loader = loader or test_loader(cfg, agent.get_sensor_config())
             poses = [agent.compute_trajectory(loader.get_agent_input_from_token(token)).poses
                      for token in tqdm(loader.tokens, desc=f"test trajectories: {name}", unit="scene")]
-            files[name] = str(cfg.work / f"trajectories_{name}.npz")
-            np.savez(files[name], tokens=np.asarray(loader.tokens), poses=np.stack(poses).astype(np.float64),
-                     interval_length=0.5)
+            files[name] = save_trajectories(cfg.work / f"trajectories_{name}.npz", loader.tokens, poses)
         return score_files(cfg, files, resume)
 
     return runner.run(step, {"variants": variants}, [upstream, "metric_caches"],
@@ -115,11 +108,11 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
 def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
     """Ablation: the same small preset and budget with the Transfuser MLP trajectory head instead of the
     truncated-diffusion head (everything else - BDM, RED, A-Head, AMI, velocity head - unchanged)."""
-    from pie_agent.pipeline import TRAINED, _agent_extra, split_filter
+    from pie_agent.pipeline import TRAINED, agent_overrides, split_filter
     from pie_agent.pipeline_train import last_checkpoint, train, training_cfg
 
     agent, experiment = TRAINED["pie"], "pie_mlp_head"
-    extra = _agent_extra(cfg, "pie", core["anchors"]["path"]) + ["+agent.config.diffusion_head=false"]
+    extra = agent_overrides(cfg, "pie", core["anchors"]["path"]) + ["+agent.config.diffusion_head=false"]
 
     def fit(resume: bool) -> Dict[str, Any]:
         return train(training_cfg(cfg.root, cfg.work, agent, split_filter(cfg.root, "train"), extra,

@@ -151,7 +151,7 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     return out
 
 
-def _agent_extra(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
+def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
@@ -173,17 +173,30 @@ def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict
     return agents
 
 
-def test_trajectories(cfg: PipelineConfig, agents: Dict[str, Any]) -> Dict[str, Any]:
-    """One pass over the test scenes: every agent's trajectories ``.npz`` + the A-Head's accuracy."""
+def test_loader(cfg: PipelineConfig, sensor_config):
+    """SceneLoader over the world's test split."""
     from hydra.utils import instantiate
-    from tqdm import tqdm
 
     from navsim_ext.compat import SceneLoader
+
+    return SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
+                       instantiate(split_filter(cfg.root, "test")), sensor_config=sensor_config)
+
+
+def save_trajectories(path: Path, tokens: List[str], poses: List[np.ndarray]) -> str:
+    """A trajectories file (``tokens``, ``poses`` (N, 8, 3), ``interval_length``) as the scoring CLI reads it."""
+    np.savez(path, tokens=np.asarray(tokens), poses=np.stack(poses).astype(np.float64), interval_length=0.5)
+    return str(path)
+
+
+def test_trajectories(cfg: PipelineConfig, agents: Dict[str, Any]) -> Dict[str, Any]:
+    """One pass over the test scenes: every agent's trajectories ``.npz`` + the A-Head's accuracy."""
+    from tqdm import tqdm
+
     from pie_agent.agent import pie_sensor_config
     from pie_agent.targets import action_label
 
-    loader = SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic",
-                         instantiate(split_filter(cfg.root, "test")), sensor_config=pie_sensor_config())
+    loader = test_loader(cfg, pie_sensor_config())
     poses: Dict[str, List[np.ndarray]] = {name: [] for name in AGENTS}
     inference_s = {name: 0.0 for name in AGENTS}
     confusion = np.zeros((3, 3), dtype=np.int64)  # rows: command, columns: A-Head argmax
@@ -204,11 +217,8 @@ def test_trajectories(cfg: PipelineConfig, agents: Dict[str, Any]) -> Dict[str, 
         labels.append(label)
         if label >= 0:
             confusion[label, int(np.argmax(prediction["action_logits"]))] += 1
-    files = {}
-    for name in AGENTS:
-        files[name] = str(cfg.work / f"trajectories_{name}.npz")
-        np.savez(files[name], tokens=np.asarray(loader.tokens), poses=np.stack(poses[name]).astype(np.float64),
-                 interval_length=0.5)
+    files = {name: save_trajectories(cfg.work / f"trajectories_{name}.npz", loader.tokens, poses[name])
+             for name in AGENTS}
     known = int(confusion.sum())
     return {"files": files, "tokens": len(loader.tokens),
             "test_tokens": list(loader.tokens), "command_labels": labels,  # per token: 0 left, 1 straight, 2 right, -1 unknown
@@ -257,7 +267,7 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
     training: Dict[str, Any] = {}
     for name, agent in TRAINED.items():
         def features(resume: bool, agent: str = agent, name: str = name) -> Dict[str, Any]:
-            hydra_cfg = training_cfg(cfg.root, cfg.work, agent, train_filter, _agent_extra(cfg, name, anchors["path"]))
+            hydra_cfg = training_cfg(cfg.root, cfg.work, agent, train_filter, agent_overrides(cfg, name, anchors["path"]))
             return cache_features(hydra_cfg, cfg.workers if name == "pie" else 0)
 
         settings = {"agent": agent, "preset": cfg.pie_preset if name == "pie" else None}
@@ -266,10 +276,10 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
 
         def fit(resume: bool, agent: str = agent, name: str = name) -> Dict[str, Any]:
             ckpt = last_checkpoint(cfg.work, agent) if resume else None
-            return train(training_cfg(cfg.root, cfg.work, agent, train_filter, _agent_extra(cfg, name, anchors["path"]),
+            return train(training_cfg(cfg.root, cfg.work, agent, train_filter, agent_overrides(cfg, name, anchors["path"]),
                                       resume=ckpt))
 
-        settings = {"overrides": _agent_extra(cfg, name, anchors["path"]), "seed": cfg.seed}
+        settings = {"overrides": agent_overrides(cfg, name, anchors["path"]), "seed": cfg.seed}
         budget = (f" ({cfg.pie_steps} steps)" if cfg.pie_steps else f" ({cfg.pie_minutes:g} min budget)") \
             if name == "pie" else f" ({cfg.ego_epochs} epochs)"
         trained = runner.run(f"train_{name}", settings, [f"features_{name}", "anchors"], [cfg.work / agent], fit,
@@ -294,6 +304,7 @@ def config_dict(cfg: PipelineConfig) -> Dict[str, Any]:
     return asdict(cfg)
 
 
-__all__ = ["PipelineConfig", "run_core", "AGENTS", "TRAINED", "CORE_STEPS", "split_filter",
+__all__ = ["PipelineConfig", "run_core", "AGENTS", "TRAINED", "CORE_STEPS", "split_filter", "agent_overrides",
+           "test_loader", "save_trajectories",
            "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "test_trajectories",
            "score_files", "test_split", "config_dict"]

@@ -73,8 +73,8 @@ def train(cfg) -> Dict[str, Any]:
     from navsim_ext.cli.run_training import run_training
 
     start = time.perf_counter()
-    threads = torch.get_num_threads()
-    torch.set_num_threads(training_threads())
+    threads, cores = torch.get_num_threads(), training_threads()
+    torch.set_num_threads(cores)
     try:
         run = run_training(cfg)
     finally:
@@ -88,7 +88,7 @@ def train(cfg) -> Dict[str, Any]:
             "train_loss_epoch_last": epoch_losses[-1] if epoch_losses else None,
             "training_s": round(time.perf_counter() - start, 1), "steps": int(run.trainer.global_step),
             "epochs": int(run.trainer.current_epoch), "train_samples": len(run.train_data),
-            "val_samples": len(run.val_data), "torch_threads": training_threads()}
+            "val_samples": len(run.val_data), "torch_threads": cores}
 
 
 def last_checkpoint(work: Path, experiment: str) -> Optional[str]:

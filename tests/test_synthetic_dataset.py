@@ -127,3 +127,14 @@ def test_exact_test_log_count_split_is_order_independent():
     assert 0 < sum(r["split"] == "test" for r in rows) < 230
     with pytest.raises(ValueError, match="test_logs=231"):
         assign_splits(SimpleNamespace(test_maps=(), test_fraction=0.1, test_logs=231), rows)
+
+
+def test_synthetic_cli_rejects_more_test_logs_than_logs(tmp_path):
+    from navsim_ext.cli.synthetic import build_parser, config_from_args
+
+    ok = config_from_args(build_parser().parse_args(["--out", str(tmp_path), "--scenes", "6", "--test-logs", "2"]))
+    assert ok.test_logs == 2 and ok.num_logs == 6
+    args = build_parser().parse_args(["--out", str(tmp_path), "--scenes", "6", "--scenes-per-log", "2",
+                                      "--test-logs", "4"])
+    with pytest.raises(SystemExit, match=r"--test-logs must be in \[0, 3\]"):
+        config_from_args(args)

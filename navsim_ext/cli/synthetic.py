@@ -57,18 +57,19 @@ def config_from_args(args: argparse.Namespace) -> GeneratorConfig:
     unknown = [m for m in maps if m not in MAP_NAMES]
     if unknown:
         raise SystemExit(f"--maps: unknown map locations {unknown}; known: {', '.join(MAP_NAMES)}")
-    if args.test_logs is not None and not 0 <= args.test_logs <= args.scenes:
-        raise SystemExit(f"--test-logs must be in [0, --scenes={args.scenes}], got {args.test_logs}")
     try:
         size = parse_image_size(args.image_size)
     except ValueError as err:
         raise SystemExit(f"--image-size: {err}") from None
-    return GeneratorConfig(
+    cfg = GeneratorConfig(
         out_dir=args.out, num_scenes=args.scenes, seed=args.seed, image_size=size, split_name=args.split_name,
         scenes_per_log=args.scenes_per_log, cameras=not args.no_cameras, lidar=not args.no_lidar,
         lidar_pattern=LidarPattern(rings=rings, azimuths=azimuths), map_names=maps,
         test_fraction=args.test_fraction, test_logs=args.test_logs, test_maps=tuple(m for m in args.test_maps.split(",") if m),
         sensor_frames=args.sensor_frames)
+    if cfg.test_logs is not None and not 0 <= cfg.test_logs <= cfg.num_logs:  # fail before hours of generation
+        raise SystemExit(f"--test-logs must be in [0, {cfg.num_logs}] (the number of logs), got {cfg.test_logs}")
+    return cfg
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -31,7 +31,7 @@ def assign_split(cfg, row: dict) -> str:
 def assign_splits(cfg, rows: List[dict]) -> None:
     """Set ``row["split"]``. With ``cfg.test_logs`` = n (and no ``test_maps``) exactly the n logs of smallest
     split hash are "test" - a fixed count, still independent of generation order; else :func:`assign_split`."""
-    n = getattr(cfg, "test_logs", None)
+    n = cfg.test_logs
     if n is None or cfg.test_maps:
         for row in rows:
             row["split"] = assign_split(cfg, row)
