@@ -11,8 +11,9 @@ velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score 
 EPDMS and PDMS. Prints a table and writes ``bench/results/<--result-name>.json``. Every step is resumable:
 rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
-    python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 \
-        --pie-steps 2400 --pie-warmup-steps 100 --pie-lr 1e-3   # the committed run: ~60 min of PIE training on 2 cores
+    python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \
+        --pie-warmup-steps 150 --pie-lr 1e-3 --inference-starts 0,4 --mlp-head-ablation
+        # the committed run: ~53 min of PIE training (bf16-mixed) on 2 cores, as much again for the MLP-head row
     python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
         --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
 """
@@ -54,6 +55,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pie-warmup-steps", type=int, default=100)
     p.add_argument("--pie-batch-size", type=int, default=8)
     p.add_argument("--pie-lr", type=float, default=2e-4)
+    p.add_argument("--pie-precision", default="auto",
+                   help="Lightning precision of PIE training: auto (bf16-mixed on a CPU with bf16 kernels, 16-mixed "
+                        "on CUDA, else 32-true), 32-true, bf16-mixed, 16-mixed")
+    p.add_argument("--pie-gradient-clip", type=float, default=0.0,
+                   help="clip PIE's global gradient norm at this value (0 = off; PIE small's is ~100-400)")
     p.add_argument("--ego-epochs", type=int, default=50)
     p.add_argument("--inference-starts", default="",
                    help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
@@ -123,18 +129,28 @@ def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
                       [cfg.work / experiment], fit, title="train PIE with the MLP head (ablation, same budget)")
 
 
+def scene_breakdown(cfg, agents) -> Dict[str, Any]:
+    """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split."""
+    from navsim_ext.synthetic.scene_breakdown import read_scene_labels, read_token_scores, scores_by_label
+
+    scores = {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
+    return scores_by_label(read_scene_labels(cfg.root), scores)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
     from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
+    from navsim_ext.synthetic.scene_breakdown import label_table
 
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
                          workers=args.workers, pie_preset=args.pie_preset, pie_minutes=args.pie_minutes,
                          pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
-                         pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps)
+                         pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
+                         pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)
@@ -152,6 +168,8 @@ def main(argv=None) -> int:
         ablation.update(pie_rows(cfg, core, {"pie_mlp_head": {"diffusion_head": False, "checkpoint": mlp["checkpoint"]}},
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
     print(table({**core["scores"], **ablation}))
+    by_label = scene_breakdown(cfg, [*core["scores"], *ablation])
+    print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     print(runner.timing_table())
     result = {
@@ -162,7 +180,7 @@ def main(argv=None) -> int:
         "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
-        "scores": core["scores"], "ablations": ablation, "steps": runner.timings,
+        "scores": core["scores"], "ablations": ablation, "by_scene_label": by_label, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
         "this_invocation_s": round(time.perf_counter() - started, 1),

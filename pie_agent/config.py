@@ -38,6 +38,10 @@ class PIEConfig:
     bev_features_channels: int = 64
     bev_upsample_factor: int = 2
     bev_down_sample_factor: int = 4
+    # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
+    # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
+    # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
+    channels_last: bool = True
 
     # ---- GPT fusion (Transfuser; used when use_bdm=False) ----
     gpt_n_layer: int = 2

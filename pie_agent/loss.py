@@ -24,6 +24,7 @@ Tensor = torch.Tensor
 
 def sigmoid_focal_loss(logits: Tensor, targets: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
     """Focal loss (Lin et al. 2017) on independent sigmoids, mean over all entries. logits, targets (B, K)."""
+    logits, targets = logits.float(), targets.float()  # bf16 logits under mixed precision: loss in float32
     prob = logits.sigmoid()
     p_t = prob * targets + (1 - prob) * (1 - targets)
     alpha_t = alpha * targets + (1 - alpha) * (1 - targets)

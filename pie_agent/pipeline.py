@@ -27,7 +27,7 @@ import yaml
 
 from pie_agent.pipeline_steps import StepRunner
 from pie_agent.pipeline_train import (
-    cache_features, ego_mlp_overrides, last_checkpoint, pie_overrides, train, training_cfg,
+    PRECISIONS, cache_features, ego_mlp_overrides, last_checkpoint, pie_overrides, train, training_cfg,
 )
 
 AGENTS = ("constant_velocity", "ego_status_mlp", "pie", "human")
@@ -54,6 +54,8 @@ class PipelineConfig:
     pie_lr: float = 2e-4
     pie_steps: int = 0  # > 0: a step budget with warm-up + cosine lr instead of the pie_minutes wall-time budget
     pie_warmup_steps: int = 0
+    pie_precision: str = "auto"  # Lightning precision of PIE training; auto = bf16-mixed where the CPU has bf16
+    pie_gradient_clip: float = 0.0  # > 0: clip PIE's global gradient norm (Lightning gradient_clip_val)
     ego_epochs: int = 50
 
     def __post_init__(self) -> None:
@@ -63,6 +65,10 @@ class PipelineConfig:
             raise ValueError(f"--pie-steps / --pie-warmup-steps must be >= 0, got {self.pie_steps} / {self.pie_warmup_steps}")
         if self.pie_minutes <= 0:
             raise ValueError(f"--pie-minutes must be positive, got {self.pie_minutes}")
+        if self.pie_gradient_clip < 0:
+            raise ValueError(f"--pie-gradient-clip must be >= 0, got {self.pie_gradient_clip}")
+        if self.pie_precision not in ("auto", *PRECISIONS):
+            raise ValueError(f"--pie-precision must be auto or one of {PRECISIONS}, got {self.pie_precision!r}")
         if self.sensor_frames not in ("all", "history"):
             raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
 
@@ -155,7 +161,8 @@ def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
-                         steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps)
+                         steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps, precision=cfg.pie_precision,
+                         gradient_clip=cfg.pie_gradient_clip)
 
 
 def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:

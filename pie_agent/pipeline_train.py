@@ -88,7 +88,8 @@ def train(cfg) -> Dict[str, Any]:
             "train_loss_epoch_last": epoch_losses[-1] if epoch_losses else None,
             "training_s": round(time.perf_counter() - start, 1), "steps": int(run.trainer.global_step),
             "epochs": int(run.trainer.current_epoch), "train_samples": len(run.train_data),
-            "val_samples": len(run.val_data), "torch_threads": cores}
+            "val_samples": len(run.val_data), "torch_threads": cores,
+            "precision": str(cfg.trainer.params.get("precision", "32-true"))}
 
 
 def last_checkpoint(work: Path, experiment: str) -> Optional[str]:
@@ -97,16 +98,40 @@ def last_checkpoint(work: Path, experiment: str) -> Optional[str]:
     return str(path) if path.is_file() else None
 
 
+PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
+
+
+def training_precision(requested: str = "auto") -> str:
+    """Lightning precision for PIE training. ``auto``: ``16-mixed`` on a CUDA device, ``bf16-mixed`` on a CPU
+    whose oneDNN has bf16 kernels (AVX512-BF16 / AMX: a PIE small step on 2 cores 1.10 -> 0.84 s), else
+    ``32-true`` (emulated bf16 would be slower than float32)."""
+    if requested != "auto":
+        if requested not in PRECISIONS:
+            raise ValueError(f"precision {requested!r}: choose auto or one of {PRECISIONS}")
+        return requested
+    import torch
+
+    if torch.cuda.is_available():
+        return "16-mixed"
+    try:
+        supported = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # older torch builds without the query
+        supported = False
+    return "bf16-mixed" if supported else "32-true"
+
+
 def ego_mlp_overrides(epochs: int) -> List[str]:
     return [f"trainer.params.max_epochs={epochs}", "dataloader.params.batch_size=64", "dataloader.params.num_workers=0",
             "checkpoint.save_top_k=1"]
 
 
 def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_size: int,
-                  visualization_every_n_steps: int = 100, steps: int = 0, warmup_steps: int = 0) -> List[str]:
+                  visualization_every_n_steps: int = 100, steps: int = 0, warmup_steps: int = 0,
+                  precision: str = "32-true", gradient_clip: float = 0.0) -> List[str]:
     """PIE under a budget, one checkpoint kept: ``steps`` > 0 trains that many optimiser steps with a per-step
     warm-up + cosine lr (reproducible whatever else runs on the machine); otherwise ``minutes`` of wall time
-    (``max_time``) at a constant lr."""
+    (``max_time``) at a constant lr. ``precision``: a Lightning precision (see :func:`training_precision`);
+    ``gradient_clip`` > 0 clips the global gradient norm (PIE small's is ~100-400 per batch of 8)."""
     if steps > 0:
         budget = ["trainer.params.max_epochs=-1", f"+trainer.params.max_steps={steps}",
                   "agent.scheduler=warmup_cosine", f"agent.scheduler_steps={steps}",
@@ -116,9 +141,11 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
                   f"+trainer.params.max_time={{minutes: {minutes}}}"]
     return [f"agent.config.preset={preset}", f"agent.config.anchor_path={anchors}", f"agent.config.lr={lr}",
             *budget, f"agent.visualization_every_n_steps={visualization_every_n_steps}",
+            f"trainer.params.precision={training_precision(precision)}",
+            f"trainer.params.gradient_clip_val={float(gradient_clip)}",
             f"dataloader.params.batch_size={batch_size}", "dataloader.params.num_workers=1",
             "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
 
 
 __all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
-           "pie_overrides", "FINAL_CHECKPOINT"]
+           "pie_overrides", "training_precision", "PRECISIONS", "FINAL_CHECKPOINT"]

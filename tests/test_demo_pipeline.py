@@ -251,3 +251,23 @@ def test_pie_training_budget_overrides_compose_with_the_hydra_tree(tmp_path):
         else:  # wall-time budget: constant lr
             assert cfg.trainer.params.max_time == {"minutes": 2.5}
             assert isinstance(result, torch.optim.Optimizer)
+
+
+def test_pie_training_precision_is_resolved_and_validated(monkeypatch):
+    from pie_agent.pipeline_train import pie_overrides, training_precision
+
+    assert training_precision("32-true") == "32-true" and training_precision("bf16-mixed") == "bf16-mixed"
+    with pytest.raises(ValueError, match="fp8"):
+        training_precision("fp8")
+    with pytest.raises(ValueError, match="pie-precision"):
+        PipelineConfig(out="x", pie_precision="half")
+    # auto: bf16 only where oneDNN has bf16 kernels (emulated bf16 would be slower than float32)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
+    assert training_precision("auto") == "32-true"
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    assert training_precision("auto") == "bf16-mixed"
+    overrides = pie_overrides("tiny", "a.npz", 1e-3, 1.0, 4, precision="auto", gradient_clip=50)
+    assert {"trainer.params.precision=bf16-mixed", "trainer.params.gradient_clip_val=50.0"} <= set(overrides)
+    with pytest.raises(ValueError, match="gradient-clip"):
+        PipelineConfig(out="x", pie_gradient_clip=-1)

@@ -135,3 +135,37 @@ def test_dataclass_replace_and_mapping_build_variants():
     assert from_mapping.ami is None and from_mapping.config.d_model == PIEConfig.tiny().d_model
     with pytest.raises(TypeError, match="PIEConfig"):
         PIEModel(42)
+
+
+def test_bf16_autocast_keeps_regression_outputs_and_loss_in_float32():
+    """Trainer precision=bf16-mixed: trunk in bf16, the regression heads and every loss part in float32."""
+    config = PIEConfig.tiny()
+    torch.manual_seed(0)
+    model = PIEModel(config).train()
+    features, targets = synthetic_batch(config, 4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        prediction = model(features)
+        parts = pie_loss(targets, prediction, config, features)
+    for key in ("agent_states", "agent_velocities", "action_logits", "trajectory", "diffusion_poses_0"):
+        assert prediction[key].dtype == torch.float32, key
+    assert all(v.dtype == torch.float32 for v in parts.values())
+    parts["loss"].backward()
+    assert_trained(model, parts)
+
+
+def test_channels_last_changes_layout_only():
+    """Same weights with and without channels_last -> same outputs; state dicts load across the two."""
+    torch.manual_seed(0)
+    nhwc = PIEModel(PIEConfig.tiny(channels_last=True)).eval()
+    nchw = PIEModel(PIEConfig.tiny(channels_last=False)).eval()
+    nchw.load_state_dict(nhwc.state_dict())
+    conv = next(m for m in nhwc.backbone.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    features, _ = synthetic_batch(PIEConfig.tiny(), 2, seed=3)
+    with torch.no_grad():
+        torch.manual_seed(1)
+        a = nhwc(features)
+        torch.manual_seed(1)
+        b = nchw(features)
+    torch.testing.assert_close(a["trajectory"], b["trajectory"], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(a["bev_semantic_map"], b["bev_semantic_map"], rtol=1e-4, atol=1e-4)

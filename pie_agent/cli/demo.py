@@ -42,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pie-minutes", type=float, default=4.0, help="PIE training wall-time budget (minutes)")
     p.add_argument("--pie-batch-size", type=int, default=8)
     p.add_argument("--pie-lr", type=float, default=1e-3,
-                   help="AdamW lr; the paper uses 2e-4, the demo more because it only takes ~70 steps")
+                   help="AdamW lr; the paper uses 2e-4, the demo more because it only takes a few hundred steps")
+    p.add_argument("--pie-precision", default="auto",
+                   help="Lightning precision of PIE training (auto: bf16-mixed on a CPU with bf16 kernels)")
     p.add_argument("--ego-epochs", type=int, default=30)
     p.add_argument("--num-pictures", type=int, default=3, help="test scenes drawn as BEV + camera PNGs")
     return p
@@ -90,7 +92,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     out = Path(args.out).resolve()
     cfg = PipelineConfig(out=str(out), train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, workers=args.workers, pie_minutes=args.pie_minutes,
-                         pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs)
+                         pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
+                         pie_precision=args.pie_precision)
     if args.num_pictures < 0:
         raise ValueError(f"--num-pictures must be >= 0, got {args.num_pictures}")
     note = HONEST_NOTE.format(minutes=args.pie_minutes, scenes=args.train_scenes)

@@ -56,6 +56,8 @@ class TransfuserBackbone(nn.Module):
         self.up_conv4 = nn.Conv2d(bev_ch, bev_ch, 3, padding=1)
         self.bev_size = config.lidar_resolution // config.bev_down_sample_factor
         self.fused_channels = lidar_ch[-1]
+        self.memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
+        self.to(memory_format=self.memory_format)
 
     def fuse(self, index: int, image: torch.Tensor, lidar: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Fusion after stage ``index`` (residual add of the upsampled fused grids)."""
@@ -76,8 +78,8 @@ class TransfuserBackbone(nn.Module):
         return F.relu(self.up_conv4(p3))
 
     def forward(self, camera: torch.Tensor, lidar: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        image = self.image_encoder.stem(camera)
-        lidar = self.lidar_encoder.stem(lidar)
+        image = self.image_encoder.stem(camera.contiguous(memory_format=self.memory_format))
+        lidar = self.lidar_encoder.stem(lidar.contiguous(memory_format=self.memory_format))
         for index in range(4):
             image = self.image_encoder.stage(index, image)
             lidar = self.lidar_encoder.stage(index, lidar)

@@ -175,7 +175,8 @@ class MoE(nn.Module):
             h = self.act(h) @ self.w2[e].to(x.dtype)
             if self.b2 is not None:
                 h = h + self.b2[e]
-            out = out.index_add(0, idx, h * flat_gates[idx, e].unsqueeze(-1))
+            # .to(): under autocast the expert matmuls run in bf16/fp16 while the accumulator keeps x's dtype
+            out = out.index_add(0, idx, (h * flat_gates[idx, e].unsqueeze(-1)).to(out.dtype))
         out = out.reshape(batch, tokens, self.dim)
         return out.squeeze(0) if squeeze else out
 

@@ -25,6 +25,14 @@ from pie_agent.model.red import PlanningDecoder
 FEATURE_KEYS = ("camera_feature", "lidar_feature", "status_feature")
 
 
+def float32(head: nn.Module, x: torch.Tensor):
+    """``head(x)`` in float32 even under autocast (trainer precision=bf16-mixed): bf16 keeps 8 mantissa bits,
+    i.e. 0.125 m steps on a box centre at 32 m. Used for the small regression heads; the diffusion head needs
+    none, its bf16 outputs are offsets added to float32 waypoints."""
+    with torch.autocast(x.device.type, enabled=False):
+        return head(x.float())
+
+
 class PIEModel(nn.Module):
     """features {camera_feature (B,3,H,W), lidar_feature (B,1,R,R), status_feature (B,8)} -> prediction dict."""
 
@@ -111,7 +119,7 @@ class PIEModel(nn.Module):
         """``targets`` is accepted for DiffusionDrive-style callers and not used (see module docstring)."""
         self._check_features(features)
         camera, lidar, status = (features[k].float() for k in FEATURE_KEYS)
-        b, c = camera.shape[0], self.config
+        b = camera.shape[0]
         bev_feature, fused = self.backbone(camera, lidar)
         bev_tokens = self.bev_downscale(fused).flatten(2).transpose(1, 2)
         if bev_tokens.shape[1] != self.num_bev_tokens:
@@ -121,17 +129,23 @@ class PIEModel(nn.Module):
         keyval = keyval + self.keyval_embedding.weight.unsqueeze(0)
         queries = self.query_embedding.weight.unsqueeze(0).expand(b, -1, -1)
         decoded = self.decoder(queries, keyval)
+        return self._heads(decoded, keyval, bev_feature, status)
+
+    def _heads(self, decoded: Dict[str, torch.Tensor], keyval: torch.Tensor, bev_feature: torch.Tensor,
+               status: torch.Tensor) -> Dict[str, torch.Tensor]:
+        """Decoder outputs -> perception, velocity, action and trajectory predictions (the prediction dict)."""
+        c = self.config
         out, n_plan = decoded["output"], self.num_planning_queries
         trajectory_query, agent_features = out[:, :1], out[:, n_plan:]
 
-        pred: Dict[str, torch.Tensor] = dict(self.agent_head(decoded["box_features"][:, n_plan:]))
+        pred: Dict[str, torch.Tensor] = dict(float32(self.agent_head, decoded["box_features"][:, n_plan:]))
         pred["bev_semantic_map"] = self.bev_semantic_head(bev_feature)
         if self.velocity_head is not None:
-            pred["agent_velocities"] = self.velocity_head(agent_features)
+            pred["agent_velocities"] = float32(self.velocity_head, agent_features)
         action_logits = None
         if self.action_head is not None:
             action_feature = out[:, 1:2]
-            action_logits = self.action_head(action_feature[:, 0])
+            action_logits = float32(self.action_head, action_feature[:, 0])
             pred["action_logits"] = action_logits
 
         refine = None
@@ -148,9 +162,9 @@ class PIEModel(nn.Module):
             pred["anchor_set"] = action_index
         else:
             query = trajectory_query if refine is None else refine(trajectory_query)
-            pred["trajectory"] = self.trajectory_head(query[:, 0])
-        pred["moe_aux_loss"] = moe_aux_loss(self.decoder).to(camera.device) if c.use_red \
-            else camera.new_zeros(())
+            pred["trajectory"] = float32(self.trajectory_head, query[:, 0])
+        pred["moe_aux_loss"] = moe_aux_loss(self.decoder).float().to(status.device) if c.use_red \
+            else status.new_zeros(())
         return pred
 
 
