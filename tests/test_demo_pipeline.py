@@ -220,6 +220,7 @@ def test_submission_from_trajectories_file_round_trips(tmp_path):
 def test_demo_defaults_and_config_validation():
     args = build_parser().parse_args([])
     assert args.out == "runs/demo" and not args.fresh and args.pie_minutes > 0
+    assert 0 < args.pie_warmup_steps < args.pie_steps  # a step budget: the demo's model does not depend on the clock
     assert args.train_scenes > args.test_scenes > 0
     with pytest.raises(ValueError, match="pie-minutes"):
         PipelineConfig(out="x", pie_minutes=0)

@@ -1,7 +1,7 @@
 """End-to-end demo on the synthetic world: generate -> anchors -> caches -> train -> score -> submission -> PNGs.
 
     python -m pie_agent.cli.demo                      # defaults: ~6-10 min on 2 CPU cores, output in runs/demo
-    python -m pie_agent.cli.demo --pie-minutes 10 --train-scenes 400 --out runs/demo_big
+    python -m pie_agent.cli.demo --pie-steps 1000 --train-scenes 400 --out runs/demo_big
     python -m pie_agent.cli.demo --fresh              # start over instead of reusing runs/demo
 
 Every step is resumable: a second run reuses the world, the caches and the checkpoints (a changed setting
@@ -23,7 +23,7 @@ from typing import Any, Dict, List, Optional
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-HONEST_NOTE = ("NOTE: PIE was trained for {minutes:g} CPU minute(s) on {scenes} synthetic scenes. This demonstrates "
+HONEST_NOTE = ("NOTE: PIE was trained for {budget} on {scenes} synthetic scenes. This demonstrates "
                "the pipeline end to end; it is not the paper's result (which trains the full model on navtrain on GPUs).")
 SUBMISSION_METADATA = {"team_name": "pie-navsim demo", "authors": "pie-navsim", "email": "demo@example.com",
                        "institution": "none", "country": "none"}
@@ -39,7 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", default="256x144", help="camera WxH of the generated world")
     p.add_argument("--workers", type=int, default=2, help="processes for generation and PIE feature caching")
-    p.add_argument("--pie-minutes", type=float, default=4.0, help="PIE training wall-time budget (minutes)")
+    p.add_argument("--pie-steps", type=int, default=240,
+                   help="PIE optimiser steps (warm-up + cosine lr; same result on a busy machine); 0 = use --pie-minutes")
+    p.add_argument("--pie-warmup-steps", type=int, default=20)
+    p.add_argument("--pie-minutes", type=float, default=4.0,
+                   help="PIE training wall-time budget (minutes, constant lr), used when --pie-steps is 0")
     p.add_argument("--pie-batch-size", type=int, default=8)
     p.add_argument("--pie-lr", type=float, default=1e-3,
                    help="AdamW lr; the paper uses 2e-4, the demo more because it only takes a few hundred steps")
@@ -92,11 +96,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     out = Path(args.out).resolve()
     cfg = PipelineConfig(out=str(out), train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, workers=args.workers, pie_minutes=args.pie_minutes,
+                         pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
                          pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
                          pie_precision=args.pie_precision)
     if args.num_pictures < 0:
         raise ValueError(f"--num-pictures must be >= 0, got {args.num_pictures}")
-    note = HONEST_NOTE.format(minutes=args.pie_minutes, scenes=args.train_scenes)
+    budget = f"{args.pie_steps} steps" if args.pie_steps > 0 else f"{args.pie_minutes:g} CPU minute(s)"
+    note = HONEST_NOTE.format(budget=budget, scenes=args.train_scenes)
     _log(f"pie-navsim demo -> {out}\n{note}")
     if args.fresh and out.exists():
         removed = remove_paths([out / name for name in DEMO_OWNED], out)
