@@ -12,8 +12,8 @@ EPDMS and PDMS. Prints a table and writes ``bench/results/<--result-name>.json``
 rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
     python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \
-        --pie-warmup-steps 150 --pie-lr 1e-3 --inference-starts 0,4 --mlp-head-ablation
-        # the committed run: ~53 min of PIE training (bf16-mixed) on 2 cores, as much again for the MLP-head row
+        --pie-warmup-steps 150 --pie-lr 7e-4 --pie-gradient-clip 100 --inference-starts 0,4
+        # the committed run: 63 min of PIE training (bf16-mixed) on 2 cores; add --mlp-head-ablation for that row
     python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
         --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
 """

@@ -103,7 +103,7 @@ PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
 
 def training_precision(requested: str = "auto") -> str:
     """Lightning precision for PIE training. ``auto``: ``16-mixed`` on a CUDA device, ``bf16-mixed`` on a CPU
-    whose oneDNN has bf16 kernels (AVX512-BF16 / AMX: a PIE small step on 2 cores 1.10 -> 0.84 s), else
+    whose oneDNN has bf16 kernels (AVX512-BF16 / AMX: a PIE small step on 2 cores 1.10 -> 0.78 s), else
     ``32-true`` (emulated bf16 would be slower than float32)."""
     if requested != "auto":
         if requested not in PRECISIONS:

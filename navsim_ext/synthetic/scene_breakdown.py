@@ -19,7 +19,7 @@ SCENE_LABELS = ("lead_brakes", "red_light_ahead", "blocked_lane", "crossing_pede
                 "ego_stops")
 METRICS = ("score", "no_at_fault_collisions", "drivable_area_compliance", "history_comfort")
 SUMMARY_ROWS = set(SUMMARY_TOKEN.values())  # the CSV's last row is the average, not a token
-_TRUE = {"true": True, "false": False, "1": True, "0": False}
+_BOOLEANS = {"true": True, "false": False, "1": True, "0": False}
 
 
 def read_scene_labels(world_root: Path, labels: Sequence[str] = SCENE_LABELS) -> Dict[str, Dict[str, bool]]:
@@ -35,7 +35,7 @@ def read_scene_labels(world_root: Path, labels: Sequence[str] = SCENE_LABELS) ->
         out: Dict[str, Dict[str, bool]] = {}
         for line, row in enumerate(reader, start=2):
             try:
-                out[row["token"]] = {name: _TRUE[row[name].strip().lower()] for name in labels}
+                out[row["token"]] = {name: _BOOLEANS[row[name].strip().lower()] for name in labels}
             except KeyError as err:
                 raise ValueError(f"scene labels: {path} line {line}: {err.args[0]!r} is not a boolean") from None
     return out
