@@ -7,6 +7,7 @@ hydra:
   output_subdir: ${output_dir}/code/hydra
   searchpath:
     - pkg://navsim_ext.configs
+    - pkg://pie_agent.configs       # agent=pie_agent / pie_agent_small
   job:
     chdir: False
 

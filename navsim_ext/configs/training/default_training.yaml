@@ -9,6 +9,7 @@ hydra:
   output_subdir: ${output_dir}/code/hydra
   searchpath:                       # agent/, train_test_split/ and default_dataset_paths live here
     - pkg://navsim_ext.configs
+    - pkg://pie_agent.configs       # agent=pie_agent / pie_agent_small
   job:
     chdir: False
 
