@@ -8,12 +8,13 @@ caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with
 ``--pie-minutes`` of wall time at a constant lr; caching excluded; torch on every core) with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
-EPDMS and PDMS. Prints a table and writes ``bench/results/<--result-name>.json``. Every step is resumable:
-rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
+EPDMS and PDMS -> :func:`pie_agent.diagnostics.trajectory_fit` of each PIE checkpoint on training vs validation
+logs (under- or over-fitting, mode selection). Prints a table and writes ``bench/results/<--result-name>.json``.
+Every step is resumable: rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
     python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \
-        --pie-warmup-steps 150 --pie-lr 7e-4 --pie-gradient-clip 100 --inference-starts 0,4
-        # the committed run: 63 min of PIE training (bf16-mixed) on 2 cores; add --mlp-head-ablation for that row
+        --pie-warmup-steps 150 --pie-lr 7e-4 --pie-gradient-clip 100 --inference-starts 0,4 --mlp-head-ablation
+        # the committed run: 63 min of PIE training (bf16-mixed) on 2 cores, as much again for the MLP-head row
     python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
         --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
 """
@@ -129,6 +130,42 @@ def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
                       [cfg.work / experiment], fit, title="train PIE with the MLP head (ablation, same budget)")
 
 
+def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[str, Any]:
+    """:func:`pie_agent.diagnostics.trajectory_fit` of every trained PIE checkpoint on ``samples`` training-log
+    samples and on the validation logs (both from the feature cache): under- or over-fitting, mode selection."""
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from navsim_ext.training.log_split import split_log_names
+    from pie_agent.agent import PIEAgent
+    from pie_agent.diagnostics import trajectory_fit
+    from pie_agent.pipeline import TRAINED
+    from torch.utils.data import DataLoader
+
+    models = {"pie": ({}, core["training"]["pie"]["checkpoint"])}
+    if "pie_mlp_head" in core["training"]:
+        models["pie_mlp_head"] = ({"diffusion_head": False}, core["training"]["pie_mlp_head"]["checkpoint"])
+
+    def run(resume: bool) -> Dict[str, Any]:
+        cache = cfg.work / f"cache_{TRAINED['pie']}"
+        report: Dict[str, Any] = {}
+        for name, (overrides, checkpoint) in models.items():
+            agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
+                             checkpoint_path=checkpoint, require_map=False)
+            agent.initialize()
+            builders = (agent.get_feature_builders(), agent.get_target_builders())
+            train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
+                                                   val_fraction=0.05)  # the split pipeline_train uses
+            every = max(1, len(train_logs) // samples)
+            report[name] = {}
+            for split, logs in (("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs)):
+                data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=logs)
+                report[name][split] = trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
+        return report
+
+    upstream = ["train_pie"] + (["train_pie_mlp_head"] if "pie_mlp_head" in models else [])
+    return runner.run("fit_diagnosis", {"samples": samples, "models": sorted(models)}, upstream, [], run,
+                      title="trajectory fit on training vs validation logs")
+
+
 def scene_breakdown(cfg, agents) -> Dict[str, Any]:
     """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split."""
     from navsim_ext.synthetic.scene_breakdown import read_scene_labels, read_token_scores, scores_by_label
@@ -156,7 +193,7 @@ def main(argv=None) -> int:
         remove_paths([out / "world", out / "runs", out / "steps"], out)
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
-    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + 2 * args.mlp_head_ablation)
+    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + 2 * args.mlp_head_ablation + 1)
     core = run_core(cfg, runner)
     ablation: Dict[str, Any] = {}
     if starts:
@@ -167,10 +204,14 @@ def main(argv=None) -> int:
         core["training"]["pie_mlp_head"] = mlp
         ablation.update(pie_rows(cfg, core, {"pie_mlp_head": {"diffusion_head": False, "checkpoint": mlp["checkpoint"]}},
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
+    fit = fit_diagnosis(cfg, core, runner)
     print(table({**core["scores"], **ablation}))
     by_label = scene_breakdown(cfg, [*core["scores"], *ablation])
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
+    for name, splits in fit.items():
+        for split, values in splits.items():
+            print(f"trajectory fit {name:<13} {split:<10} " + "  ".join(f"{k} {v}" for k, v in values.items()))
     print(runner.timing_table())
     result = {
         "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
@@ -180,7 +221,8 @@ def main(argv=None) -> int:
         "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
-        "scores": core["scores"], "ablations": ablation, "by_scene_label": by_label, "steps": runner.timings,
+        "scores": core["scores"], "ablations": ablation, "by_scene_label": by_label,
+        "trajectory_fit": fit, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
         "this_invocation_s": round(time.perf_counter() - started, 1),
