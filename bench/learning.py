@@ -138,6 +138,7 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
     from pie_agent.agent import PIEAgent
     from pie_agent.diagnostics import trajectory_fit
     from pie_agent.pipeline import TRAINED
+    from pie_agent.pipeline_train import VAL_LOG_FRACTION
     from torch.utils.data import DataLoader
 
     models = {"pie": ({}, core["training"]["pie"]["checkpoint"])}
@@ -153,10 +154,12 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
             agent.initialize()
             builders = (agent.get_feature_builders(), agent.get_target_builders())
             train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
-                                                   val_fraction=0.05)  # the split pipeline_train uses
+                                                   val_fraction=VAL_LOG_FRACTION)  # the split training used
             every = max(1, len(train_logs) // samples)
             report[name] = {}
             for split, logs in (("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs)):
+                if not logs:  # a one-log world has no validation split
+                    continue
                 data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=logs)
                 report[name][split] = trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
         return report

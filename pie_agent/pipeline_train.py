@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 FINAL_CHECKPOINT = "last.ckpt"  # the weights the agents load
+VAL_LOG_FRACTION = 0.05  # share of the training logs held out for validation (hash split, navsim_ext.training.log_split)
 
 
 def training_cfg(root: Path, work: Path, agent: str, scene_filter: Mapping[str, Any], extra: Sequence[str],
@@ -25,7 +26,8 @@ def training_cfg(root: Path, work: Path, agent: str, scene_filter: Mapping[str, 
     from omegaconf import OmegaConf
 
     overrides = [f"openscene_data_root={root}", f"navsim_exp_root={work}", "train_test_split=synthetic",
-                 f"agent={agent}", f"experiment_name={experiment or agent}", "experiment_uid=run", "val_log_fraction=0.05",
+                 f"agent={agent}", f"experiment_name={experiment or agent}", "experiment_uid=run",
+                 f"val_log_fraction={VAL_LOG_FRACTION}",
                  "trainer.params.enable_progress_bar=true", *extra]
     with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
         cfg = compose(config_name="default_training", overrides=overrides)
@@ -147,5 +149,5 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
             "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
 
 
-__all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
+__all__ = ["VAL_LOG_FRACTION", "training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
            "pie_overrides", "training_precision", "PRECISIONS", "FINAL_CHECKPOINT"]
