@@ -147,21 +147,23 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
 
     def run(resume: bool) -> Dict[str, Any]:
         cache = cfg.work / f"cache_{TRAINED['pie']}"
+        agents = {name: PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
+                                 checkpoint_path=checkpoint, require_map=False)
+                  for name, (overrides, checkpoint) in models.items()}
+        # Both checkpoints read the same cached features: scan the cache and split its logs once.
+        first = next(iter(agents.values()))
+        builders = (first.get_feature_builders(), first.get_target_builders())
+        train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
+                                               val_fraction=VAL_LOG_FRACTION)  # the split training used
+        every = max(1, len(train_logs) // samples)
+        datasets = {split: CacheOnlyDataset(cache, *builders, show_progress=False, log_names=logs)
+                    for split, logs in (("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs))
+                    if logs}  # a one-log world has no validation split
         report: Dict[str, Any] = {}
-        for name, (overrides, checkpoint) in models.items():
-            agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
-                             checkpoint_path=checkpoint, require_map=False)
+        for name, agent in agents.items():
             agent.initialize()
-            builders = (agent.get_feature_builders(), agent.get_target_builders())
-            train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
-                                                   val_fraction=VAL_LOG_FRACTION)  # the split training used
-            every = max(1, len(train_logs) // samples)
-            report[name] = {}
-            for split, logs in (("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs)):
-                if not logs:  # a one-log world has no validation split
-                    continue
-                data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=logs)
-                report[name][split] = trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
+            report[name] = {split: trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
+                            for split, data in datasets.items()}
         return report
 
     upstream = ["train_pie"] + (["train_pie_mlp_head"] if "pie_mlp_head" in models else [])

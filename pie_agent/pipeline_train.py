@@ -16,6 +16,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 FINAL_CHECKPOINT = "last.ckpt"  # the weights the agents load
 VAL_LOG_FRACTION = 0.05  # share of the training logs held out for validation (hash split, navsim_ext.training.log_split)
+PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")  # Lightning precisions PIE training accepts (plus "auto")
 
 
 def training_cfg(root: Path, work: Path, agent: str, scene_filter: Mapping[str, Any], extra: Sequence[str],
@@ -100,9 +101,6 @@ def last_checkpoint(work: Path, experiment: str) -> Optional[str]:
     return str(path) if path.is_file() else None
 
 
-PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
-
-
 def training_precision(requested: str = "auto") -> str:
     """Lightning precision for PIE training. ``auto``: ``16-mixed`` on a CUDA device, ``bf16-mixed`` on a CPU
     whose oneDNN has bf16 kernels (AVX512-BF16 / AMX: a PIE small step on 2 cores 1.10 -> 0.78 s), else
@@ -149,5 +147,5 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
             "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
 
 
-__all__ = ["VAL_LOG_FRACTION", "training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
-           "pie_overrides", "training_precision", "PRECISIONS", "FINAL_CHECKPOINT"]
+__all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
+           "pie_overrides", "training_precision", "PRECISIONS", "VAL_LOG_FRACTION", "FINAL_CHECKPOINT"]
