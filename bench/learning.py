@@ -61,6 +61,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "on CUDA, else 32-true), 32-true, bf16-mixed, 16-mixed")
     p.add_argument("--pie-gradient-clip", type=float, default=0.0,
                    help="clip PIE's global gradient norm at this value (0 = off; PIE small's is ~100-400)")
+    p.add_argument("--pie-ema-decay", type=float, default=None,
+                   help="keep an EMA of PIE's weights (e.g. 0.999) from the end of warm-up: the PIE rows use it, "
+                        "an extra row pie_raw scores the raw weights of the same run")
+    p.add_argument("--pie-config", action="append", default=[], metavar="FIELD=VALUE",
+                   help="PIEConfig override for PIE's training, repeatable (e.g. trajectory_cls_weight=30)")
     p.add_argument("--ego-epochs", type=int, default=50)
     p.add_argument("--inference-starts", default="",
                    help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
@@ -87,8 +92,9 @@ def table(scores: Dict[str, Any]) -> str:
 
 def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], runner, step: str,
              upstream: str = "train_pie") -> Dict[str, Any]:
-    """Extra PIE rows: for each name, a PIEConfig override mapping (+ optional ``checkpoint``) -> test
-    trajectories with ``compute_trajectory`` -> EPDMS and PDMS with the core run's caches."""
+    """Extra PIE rows: for each name, a PIEConfig override mapping (+ optional ``checkpoint``, and ``weights``:
+    which entry of it, see :func:`variant_checkpoint`) -> test trajectories with ``compute_trajectory`` -> EPDMS
+    and PDMS with the core run's caches."""
     from tqdm import tqdm
 
     from pie_agent.agent import PIEAgent
@@ -97,9 +103,9 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
     def run(resume: bool) -> Dict[str, Any]:
         loader, files = None, {}
         for name, variant in variants.items():
-            overrides = {k: v for k, v in variant.items() if k != "checkpoint"}
+            overrides = {k: v for k, v in variant.items() if k not in ("checkpoint", "weights")}
             agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
-                             checkpoint_path=variant.get("checkpoint", core["training"]["pie"]["checkpoint"]))
+                             checkpoint_path=variant_checkpoint(cfg, core, name, variant))
             agent.initialize()
             loader = loader or test_loader(cfg, agent.get_sensor_config())
             poses = [agent.compute_trajectory(loader.get_agent_input_from_token(token)).poses
@@ -110,6 +116,21 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
     return runner.run(step, {"variants": variants}, [upstream, "metric_caches"],
                       [cfg.work / f"score_{n}_{v}" for n in variants for v in ("v2", "v1")], run,
                       title=f"extra PIE rows: {', '.join(variants)}")
+
+
+def variant_checkpoint(cfg, core: Dict[str, Any], name: str, variant: Dict[str, Any]) -> str:
+    """The checkpoint of a row: ``variant["checkpoint"]`` or the core PIE run's; with ``variant["weights"]`` set
+    (e.g. ``"current_model_state"``: the raw weights of an EMA run), that entry written as a plain state dict."""
+    path = variant.get("checkpoint", core["training"]["pie"]["checkpoint"])
+    if "weights" not in variant:
+        return path
+    import torch
+
+    from navsim_ext.training.checkpoint import load_agent_state_dict
+
+    plain = cfg.work / f"{name}_weights.pt"
+    torch.save(load_agent_state_dict(path, key=variant["weights"]), plain)
+    return str(plain)
 
 
 def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
@@ -135,21 +156,25 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
     samples and on the validation logs (both from the feature cache): under- or over-fitting, mode selection."""
     from navsim_ext.training.dataset import CacheOnlyDataset
     from navsim_ext.training.log_split import split_log_names
+    from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.agent import PIEAgent
     from pie_agent.diagnostics import trajectory_fit
     from pie_agent.pipeline import TRAINED
     from pie_agent.pipeline_train import VAL_LOG_FRACTION
     from torch.utils.data import DataLoader
 
-    models = {"pie": ({}, core["training"]["pie"]["checkpoint"])}
+    models = {"pie": ({}, {})}  # name -> (PIEConfig overrides, variant for variant_checkpoint)
+    if cfg.pie_ema_decay is not None:
+        models["pie_raw"] = ({}, {"weights": RAW_WEIGHTS_KEY})
     if "pie_mlp_head" in core["training"]:
-        models["pie_mlp_head"] = ({"diffusion_head": False}, core["training"]["pie_mlp_head"]["checkpoint"])
+        mlp_head = core["training"]["pie_mlp_head"]["checkpoint"]
+        models["pie_mlp_head"] = ({"diffusion_head": False}, {"checkpoint": mlp_head})
 
     def run(resume: bool) -> Dict[str, Any]:
         cache = cfg.work / f"cache_{TRAINED['pie']}"
         agents = {name: PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
-                                 checkpoint_path=checkpoint, require_map=False)
-                  for name, (overrides, checkpoint) in models.items()}
+                                 checkpoint_path=variant_checkpoint(cfg, core, name, variant), require_map=False)
+                  for name, (overrides, variant) in models.items()}
         # Both checkpoints read the same cached features: scan the cache and split its logs once.
         first = next(iter(agents.values()))
         builders = (first.get_feature_builders(), first.get_target_builders())
@@ -171,12 +196,15 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
                       title="trajectory fit on training vs validation logs")
 
 
-def scene_breakdown(cfg, agents) -> Dict[str, Any]:
-    """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split."""
-    from navsim_ext.synthetic.scene_breakdown import read_scene_labels, read_token_scores, scores_by_label
+def scene_breakdown(cfg, agents):
+    """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split, and per scene
+    kind (site, ego manoeuvre) with the points of each agent's EPDMS gap to the human that each kind accounts for."""
+    from navsim_ext.synthetic.scene_breakdown import (read_scene_kinds, read_scene_labels, read_token_scores,
+                                                      scores_by_label)
 
     scores = {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
-    return scores_by_label(read_scene_labels(cfg.root), scores)
+    return (scores_by_label(read_scene_labels(cfg.root), scores),
+            scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
 
 
 def main(argv=None) -> int:
@@ -186,21 +214,26 @@ def main(argv=None) -> int:
     from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
     from navsim_ext.synthetic.scene_breakdown import label_table
+    from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
 
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
                          workers=args.workers, pie_preset=args.pie_preset, pie_minutes=args.pie_minutes,
                          pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
                          pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
-                         pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip)
+                         pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip,
+                         pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config))
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
-    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + 2 * args.mlp_head_ablation + 1)
+    ema = args.pie_ema_decay is not None
+    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1)
     core = run_core(cfg, runner)
     ablation: Dict[str, Any] = {}
+    if ema:  # the same run's raw weights: what the average adds
+        ablation.update(pie_rows(cfg, core, {"pie_raw": {"weights": RAW_WEIGHTS_KEY}}, runner, "raw_weight_rows"))
     if starts:
         ablation.update(pie_rows(cfg, core, {f"pie_t{k}": {"inference_start_timestep": k} for k in starts}, runner,
                                  "inference_ablation"))
@@ -211,8 +244,10 @@ def main(argv=None) -> int:
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
     fit = fit_diagnosis(cfg, core, runner)
     print(table({**core["scores"], **ablation}))
-    by_label = scene_breakdown(cfg, [*core["scores"], *ablation])
+    by_label, by_kind = scene_breakdown(cfg, [*core["scores"], *ablation])
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
+    print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
+    print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     for name, splits in fit.items():
         for split, values in splits.items():
@@ -227,6 +262,7 @@ def main(argv=None) -> int:
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "ablations": ablation, "by_scene_label": by_label,
+        "by_scene_kind": by_kind,
         "trajectory_fit": fit, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),

@@ -20,11 +20,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 import yaml
 
+from pie_agent.config import PIEConfig
 from pie_agent.pipeline_steps import StepRunner
 from pie_agent.pipeline_train import (
     PRECISIONS, cache_features, ego_mlp_overrides, last_checkpoint, pie_overrides, train, training_cfg,
@@ -56,6 +57,8 @@ class PipelineConfig:
     pie_warmup_steps: int = 0
     pie_precision: str = "auto"  # Lightning precision of PIE training; auto = bf16-mixed where the CPU has bf16
     pie_gradient_clip: float = 0.0  # > 0: clip PIE's global gradient norm (Lightning gradient_clip_val)
+    pie_ema_decay: Optional[float] = None  # EMA of PIE's weights from the end of warm-up (training ema_decay)
+    pie_config: Tuple[str, ...] = ()  # "field=value" PIEConfig overrides of PIE's training, e.g. loss weights
     ego_epochs: int = 50
 
     def __post_init__(self) -> None:
@@ -69,6 +72,13 @@ class PipelineConfig:
             raise ValueError(f"--pie-gradient-clip must be >= 0, got {self.pie_gradient_clip}")
         if self.pie_precision not in ("auto", *PRECISIONS):
             raise ValueError(f"--pie-precision must be auto or one of {PRECISIONS}, got {self.pie_precision!r}")
+        if self.pie_ema_decay is not None and not 0.0 <= self.pie_ema_decay < 1.0:
+            raise ValueError(f"--pie-ema-decay must be in [0, 1), got {self.pie_ema_decay}")
+        fields = set(PIEConfig.__dataclass_fields__)
+        for item in self.pie_config:
+            name = item.split("=", 1)[0]
+            if "=" not in item or name not in fields:
+                raise ValueError(f"--pie-config {item!r}: expected FIELD=VALUE with FIELD a PIEConfig field")
         if self.sensor_frames not in ("all", "history"):
             raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
 
@@ -160,9 +170,12 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
+    extra = [f"+agent.config.{item}" for item in cfg.pie_config]
+    if cfg.pie_ema_decay is not None:  # listed only when set: runs made before the option keep their step keys
+        extra += [f"ema_decay={cfg.pie_ema_decay}", f"ema_start_step={cfg.pie_warmup_steps}"]
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
                          steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps, precision=cfg.pie_precision,
-                         gradient_clip=cfg.pie_gradient_clip)
+                         gradient_clip=cfg.pie_gradient_clip) + extra
 
 
 def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:

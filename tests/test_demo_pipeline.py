@@ -272,3 +272,29 @@ def test_pie_training_precision_is_resolved_and_validated(monkeypatch):
     assert {"trainer.params.precision=bf16-mixed", "trainer.params.gradient_clip_val=50.0"} <= set(overrides)
     with pytest.raises(ValueError, match="gradient-clip"):
         PipelineConfig(out="x", pie_gradient_clip=-1)
+
+
+def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_path):
+    from hydra import compose, initialize_config_module
+    from hydra.utils import instantiate
+
+    from pie_agent.pipeline import agent_overrides
+
+    plain = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5)
+    tuned = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5, pie_ema_decay=0.99,
+                           pie_config=("trajectory_cls_weight=30", "focal_gamma=1.5"))
+    base = agent_overrides(plain, "pie", "a.npz")
+    extra = agent_overrides(tuned, "pie", "a.npz")
+    assert not any("ema" in o or "cls_weight" in o for o in base)  # earlier runs keep their step keys
+    assert extra[:len(base)] == base
+    with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
+        cfg = compose(config_name="default_training",
+                      overrides=["agent=pie_agent_small", *[o for o in extra if "anchor_path" not in o]])
+    assert cfg.ema_decay == 0.99 and cfg.ema_start_step == 5
+    config = instantiate(cfg.agent).config
+    assert config.trajectory_cls_weight == 30.0 and config.focal_gamma == 1.5
+    for bad in ("trajectory_cls_weight", "no_such_field=1"):
+        with pytest.raises(ValueError, match="pie-config"):
+            PipelineConfig(out="x", pie_config=(bad,))
+    with pytest.raises(ValueError, match="pie-ema-decay"):
+        PipelineConfig(out="x", pie_ema_decay=1.0)

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from navsim_ext.synthetic.scene_breakdown import (SCENE_LABELS, label_table, read_scene_labels, read_token_scores,
-                                                  scores_by_label)
+from navsim_ext.synthetic.scene_breakdown import (SCENE_LABELS, label_table, read_scene_kinds, read_scene_labels,
+                                                  read_token_scores, scores_by_label)
 
 HEADER = ",token,valid,no_at_fault_collisions,drivable_area_compliance,history_comfort,score\n"
 
@@ -61,3 +61,28 @@ def test_bad_inputs_name_the_file(tmp_path):
     write_scores(tmp_path / "s", [("zzz", True, 1, 1, 1, 1.0)])
     with pytest.raises(ValueError, match="no scene labels"):
         scores_by_label({"abc": {"turn_left": True}}, {"x": read_token_scores(tmp_path / "s")})
+
+
+def test_categorical_kinds_and_the_gap_each_group_accounts_for(tmp_path):
+    (tmp_path / "world" / "metadata").mkdir(parents=True)
+    (tmp_path / "world" / "metadata" / "scenes.csv").write_text(
+        "token,site,ego_maneuver\na,curve,\nb,curve,lane_change_left\nc,straight,\nd,straight,nudge\n")
+    kinds = read_scene_kinds(tmp_path / "world")
+    assert kinds["a"] == {"ego_maneuver=lane_change_left": False, "ego_maneuver=nudge": False,
+                          "ego_maneuver=none": True, "site=curve": True, "site=straight": False}
+    write_scores(tmp_path / "agent", [("a", True, 1, 1, 1, 0.5), ("b", True, 1, 0, 1, 0.0), ("c", True, 1, 1, 1, 1.0),
+                                      ("d", True, 1, 1, 1, 0.75)])
+    write_scores(tmp_path / "human", [("a", True, 1, 1, 1, 1.0), ("b", True, 1, 1, 1, 1.0), ("c", True, 1, 1, 1, 1.0),
+                                      ("d", True, 1, 1, 1, 0.5)])
+    scores = {name: read_token_scores(tmp_path / name) for name in ("agent", "human")}
+    out = scores_by_label(kinds, scores, reference="human", with_none=False)
+    assert "none" not in out and out["site=curve"]["scenes"] == 2
+    assert out["all"]["gap_points"] == {"agent": 31.25, "human": 0.0}  # (0.5 + 1 + 0 - 0.25) / 4
+    assert out["site=curve"]["gap_points"]["agent"] == 37.5 and out["site=straight"]["gap_points"]["agent"] == -6.25
+    parts = [out[k]["gap_points"]["agent"] for k in out if k.startswith("site=")]
+    assert math.isclose(sum(parts), out["all"]["gap_points"]["agent"])  # the groups of one column split the gap
+    assert "| ego_maneuver=lane_change_left | 1 | 25.0 | 0.0 |" in label_table(out, "gap_points")
+    with pytest.raises(ValueError, match="reference 'expert'"):
+        scores_by_label(kinds, scores, reference="expert")
+    with pytest.raises(ValueError, match="lacks column"):
+        read_scene_kinds(tmp_path / "world", columns=("site", "weather"))

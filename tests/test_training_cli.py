@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import pytorch_lightning as pl
 import torch
 from hydra import compose, initialize_config_module
 
@@ -172,3 +173,91 @@ def test_caching_cli_with_worker_processes(data, tmp_path):
     assert counts == sequential and counts["computed"] > 0
     assert sorted(p.relative_to(cache) for p in cache.rglob("*.gz")) == sorted(
         p.relative_to(tmp_path / "seq") for p in (tmp_path / "seq").rglob("*.gz"))
+
+
+HAS_EMA = hasattr(__import__("pytorch_lightning.callbacks").callbacks, "EMAWeightAveraging")
+needs_ema = pytest.mark.skipif(not HAS_EMA, reason="EMAWeightAveraging needs pytorch-lightning >= 2.5")
+
+
+@needs_ema
+def test_ema_checkpoint_holds_the_average_and_the_raw_weights(data, tmp_path, monkeypatch):
+    """ema_decay=d: each checkpoint's state_dict is d-EMA of the weights after every step (what initialize() loads),
+    current_model_state the raw weights; the trained module ends on the average."""
+    import navsim_ext.cli.run_training as cli
+    from navsim_ext.training.checkpoint import load_agent_state_dict
+
+    snapshots = []
+
+    class Recorder(pl.Callback):
+        def on_train_batch_end(self, trainer, pl_module, *args):
+            snapshots.append({k: v.detach().clone() for k, v in pl_module.agent.named_parameters()})
+
+    original = cli.build_callbacks
+    monkeypatch.setattr(cli, "build_callbacks", lambda *a, **k: original(*a, **k) + [Recorder()])
+    decay = 0.5
+    run = run_training(_cfg(_overrides(data, tmp_path, "ema", "trainer.params.max_epochs=2", f"ema_decay={decay}")),
+                       show_progress=False)
+    assert len(snapshots) >= 3
+    expected = dict(snapshots[0])  # the average starts as a copy of the weights after the first step
+    for weights in snapshots[1:]:
+        expected = {k: decay * expected[k] + (1 - decay) * weights[k] for k in expected}
+
+    last = run.checkpoint_dir / "last.ckpt"
+    average, raw = load_agent_state_dict(last), load_agent_state_dict(last, key="current_model_state")
+    for name, value in expected.items():
+        assert torch.allclose(average[name], value, atol=1e-6), name
+        assert torch.equal(raw[name], snapshots[-1][name]), name
+    assert any(not torch.equal(average[k], raw[k]) for k in expected)
+    final = run.lightning_module.agent.state_dict()
+    assert all(torch.equal(final[k], average[k]) for k in expected)
+
+    agent = ego_mlp.EgoStatusMLPAgent(hidden_layer_dim=32, checkpoint_path=str(last))
+    agent.initialize()
+    assert all(torch.equal(v, average[k]) for k, v in agent.state_dict().items())
+
+    resumed = run_training(_cfg(_overrides(data, tmp_path, "ema2", "trainer.params.max_epochs=3", f"ema_decay={decay}",
+                                           f"resume={last}")), show_progress=False)
+    assert resumed.trainer.current_epoch == 3
+    with pytest.raises(KeyError, match="current_model_state"):
+        load_agent_state_dict(_plain(tmp_path), key="current_model_state")
+
+
+def _plain(tmp_path):
+    path = tmp_path / "plain.pt"
+    torch.save({"layer.weight": torch.zeros(2)}, path)
+    return path
+
+
+def test_ema_options_are_checked(monkeypatch):
+    from navsim_ext.training.weight_averaging import ema_callback
+
+    assert ema_callback(None) is None
+    if HAS_EMA:
+        assert ema_callback(0.99, start_step=10).update_starting_at_step == 10
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match="ema_decay"):
+            ema_callback(bad)
+    with pytest.raises(ValueError, match="ema_start_step"):
+        ema_callback(0.9, start_step=-1)
+    import pytorch_lightning.callbacks as callbacks
+
+    monkeypatch.delattr(callbacks, "EMAWeightAveraging", raising=False)  # what Lightning 2.2 (NAVSIM's pin) looks like
+    with pytest.raises(RuntimeError, match="pytorch-lightning >= 2.5"):
+        ema_callback(0.999)
+
+
+@needs_ema
+def test_ema_checkpoint_saved_after_fit_keeps_the_raw_weights(data, tmp_path):
+    """pie_agent's pipeline saves a final checkpoint after fit, when Lightning has copied the average into the
+    model: the raw weights must still be in it, equal to those of the last in-training checkpoint."""
+    from navsim_ext.training.checkpoint import load_agent_state_dict
+
+    run = run_training(_cfg(_overrides(data, tmp_path, "ema", "ema_decay=0.5")), show_progress=False)
+    after = tmp_path / "after_fit.ckpt"
+    run.trainer.save_checkpoint(str(after))
+    last = run.checkpoint_dir / "last.ckpt"
+    for key in ("state_dict", "current_model_state"):
+        saved, during = load_agent_state_dict(after, key=key), load_agent_state_dict(last, key=key)
+        assert all(torch.equal(saved[k], during[k]) for k in during), key
+    average, raw = load_agent_state_dict(after), load_agent_state_dict(after, key="current_model_state")
+    assert any(not torch.equal(average[k], raw[k]) for k in raw)

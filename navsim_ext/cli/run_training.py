@@ -5,8 +5,9 @@
 
 Same flow as NAVSIM: seed -> ``instantiate(cfg.agent)`` -> ``AgentLightningModule`` -> datasets (scene
 loader + cache, or cache only) -> ``pl.Trainer(**cfg.trainer.params)`` -> ``fit``. Added here: a checkpoint
-every epoch, CSV (+ TensorBoard when importable) loggers, ``resume=<ckpt>``, DataLoader options sanitised
-for CPU. Config: ``navsim_ext/configs/training/default_training.yaml``; see ``docs/training.md``.
+every epoch, CSV (+ TensorBoard when importable) loggers, ``resume=<ckpt>``, an optional EMA of the weights
+(``ema_decay``), DataLoader options sanitised for CPU. Config: ``navsim_ext/configs/training/default_training.yaml``;
+see ``docs/training.md``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from torch.utils.data import DataLoader
 
 from navsim_ext.training.data_setup import build_datasets
 from navsim_ext.training.lightning_module import AgentLightningModule
+from navsim_ext.training.weight_averaging import ema_callback
 
 logger = logging.getLogger(__name__)
 
@@ -93,6 +95,9 @@ def build_callbacks(cfg: DictConfig, agent: Any, checkpoint_dir: Path, has_logge
     ]
     if has_logger and (cfg.get("loggers", {}) or {}).get("learning_rate", True):
         callbacks.append(LearningRateMonitor(logging_interval="step"))
+    ema = ema_callback(cfg.get("ema_decay", None), int(cfg.get("ema_start_step", 0) or 0))
+    if ema is not None:
+        callbacks.append(ema)
     return callbacks + list(agent.get_training_callbacks())
 
 

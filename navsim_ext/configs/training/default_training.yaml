@@ -38,6 +38,10 @@ val_log_fraction: 0.1
 
 resume: null          # path of a checkpoint (e.g. <old output_dir>/checkpoints/last.ckpt) to resume from
 log_loss_parts: true  # log compute_loss dict entries / agent.last_loss_parts as <prefix>/<name>
+# EMA of the weights (Lightning >= 2.5 EMAWeightAveraging): validation and each checkpoint's state_dict use
+# the average (what agent.initialize() loads); the raw weights are kept under current_model_state for resume.
+ema_decay: null       # e.g. 0.999 (about the last 1,000 steps); null = off
+ema_start_step: 0     # first optimiser step that updates the average (it starts as a copy of the weights)
 
 checkpoint:           # ModelCheckpoint in ${output_dir}/checkpoints: epoch=NNN.ckpt every n epochs + last.ckpt
   every_n_epochs: 1
