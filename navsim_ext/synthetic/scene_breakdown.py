@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import Dict, Mapping, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 from navsim_ext.evaluation.results import SUMMARY_TOKEN
 
@@ -26,40 +26,38 @@ SUMMARY_ROWS = set(SUMMARY_TOKEN.values())  # the CSV's last row is the average,
 _BOOLEANS = {"true": True, "false": False, "1": True, "0": False}
 
 
-def read_scene_labels(world_root: Path, labels: Sequence[str] = SCENE_LABELS) -> Dict[str, Dict[str, bool]]:
-    """``{token: {label: bool}}`` from ``<world_root>/metadata/scenes.csv``."""
+def _scene_rows(world_root: Path, columns: Sequence[str], what: str) -> Tuple[Path, List[Tuple[int, Dict[str, str]]]]:
+    """``(path, [(line, row)])`` of ``<world_root>/metadata/scenes.csv``, checked to have ``token`` and ``columns``."""
     path = Path(world_root) / "metadata" / "scenes.csv"
     if not path.is_file():
-        raise FileNotFoundError(f"scene labels: {path} not found (written by navsim_ext.cli.synthetic)")
+        raise FileNotFoundError(f"scene {what}: {path} not found (written by navsim_ext.cli.synthetic)")
     with open(path, newline="") as handle:
         reader = csv.DictReader(handle)
-        missing = [name for name in ("token", *labels) if name not in (reader.fieldnames or [])]
+        missing = [name for name in ("token", *columns) if name not in (reader.fieldnames or [])]
         if missing:
-            raise ValueError(f"scene labels: {path} lacks column(s) {missing}")
-        out: Dict[str, Dict[str, bool]] = {}
-        for line, row in enumerate(reader, start=2):
-            try:
-                out[row["token"]] = {name: _BOOLEANS[row[name].strip().lower()] for name in labels}
-            except KeyError as err:
-                raise ValueError(f"scene labels: {path} line {line}: {err.args[0]!r} is not a boolean") from None
+            raise ValueError(f"scene {what}: {path} lacks column(s) {missing}")
+        return path, list(enumerate(reader, start=2))
+
+
+def read_scene_labels(world_root: Path, labels: Sequence[str] = SCENE_LABELS) -> Dict[str, Dict[str, bool]]:
+    """``{token: {label: bool}}`` from ``<world_root>/metadata/scenes.csv``."""
+    path, rows = _scene_rows(world_root, labels, "labels")
+    out: Dict[str, Dict[str, bool]] = {}
+    for line, row in rows:
+        try:
+            out[row["token"]] = {name: _BOOLEANS[row[name].strip().lower()] for name in labels}
+        except KeyError as err:
+            raise ValueError(f"scene labels: {path} line {line}: {err.args[0]!r} is not a boolean") from None
     return out
 
 
 def read_scene_kinds(world_root: Path, columns: Sequence[str] = KIND_COLUMNS) -> Dict[str, Dict[str, bool]]:
     """``{token: {"<column>=<value>": bool}}`` from ``<world_root>/metadata/scenes.csv``: one label per value seen
     in each categorical column (exactly one of them True per token and column), for :func:`scores_by_label`."""
-    path = Path(world_root) / "metadata" / "scenes.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"scene kinds: {path} not found (written by navsim_ext.cli.synthetic)")
-    with open(path, newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [name for name in ("token", *columns) if name not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"scene kinds: {path} lacks column(s) {missing}")
-        rows = {row["token"]: {c: row[c].strip() or "none" for c in columns} for row in reader}
-    names = sorted({f"{c}={v[c]}" for v in rows.values() for c in columns})
-    return {token: {name: name in {f"{c}={v}" for c, v in values.items()} for name in names}
-            for token, values in rows.items()}
+    _, rows = _scene_rows(world_root, columns, "kinds")
+    values = {row["token"]: {f"{c}={row[c].strip() or 'none'}" for c in columns} for _, row in rows}
+    names = sorted(set().union(*values.values()))
+    return {token: {name: name in own for name in names} for token, own in values.items()}
 
 
 def read_token_scores(score_dir: Path, metrics: Sequence[str] = METRICS) -> Dict[str, Dict[str, float]]:
