@@ -118,6 +118,29 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
                       title=f"extra PIE rows: {', '.join(variants)}")
 
 
+def pdm_closed_row(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
+    """Reference row: PDM-Closed, privileged (plans on the scene's map and current objects; the metric cache's
+    reference plan), scored like every other row: what a rule-based planner with perfect perception reaches."""
+    from tqdm import tqdm
+
+    from navsim_ext.agents.pdm_closed_agent import PDMClosedAgent
+    from pie_agent.pipeline import save_trajectories, score_files, test_loader
+
+    def run(resume: bool) -> Dict[str, Any]:
+        agent = PDMClosedAgent()
+        loader = test_loader(cfg, agent.get_sensor_config())
+        poses = []
+        for token in tqdm(loader.tokens, desc="test trajectories: pdm_closed", unit="scene"):
+            scene = loader.get_scene_from_token(token)
+            poses.append(agent.compute_trajectory(scene.get_agent_input(), scene).poses)
+        files = {"pdm_closed": save_trajectories(cfg.work / "trajectories_pdm_closed.npz", loader.tokens, poses)}
+        return score_files(cfg, files, resume)
+
+    return runner.run("pdm_closed_row", {}, ["metric_caches"],
+                      [cfg.work / f"score_pdm_closed_{v}" for v in ("v2", "v1")], run,
+                      title="reference row: PDM-Closed (privileged)")
+
+
 def variant_checkpoint(cfg, core: Dict[str, Any], name: str, variant: Dict[str, Any]) -> str:
     """The checkpoint of a row: ``variant["checkpoint"]`` or the core PIE run's; with ``variant["weights"]`` set
     (e.g. ``"current_model_state"``: the raw weights of an EMA run), that entry written as a plain state dict."""
@@ -229,9 +252,9 @@ def main(argv=None) -> int:
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
     ema = args.pie_ema_decay is not None
-    runner = StepRunner(out, total_steps=CORE_STEPS + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1)
+    runner = StepRunner(out, total_steps=CORE_STEPS + 1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1)
     core = run_core(cfg, runner)
-    ablation: Dict[str, Any] = {}
+    ablation: Dict[str, Any] = dict(pdm_closed_row(cfg, core, runner))
     if ema:  # the same run's raw weights: what the average adds
         ablation.update(pie_rows(cfg, core, {"pie_raw": {"weights": RAW_WEIGHTS_KEY}}, runner, "raw_weight_rows"))
     if starts:
