@@ -9,12 +9,16 @@ caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
 EPDMS and PDMS -> :func:`pie_agent.diagnostics.trajectory_fit` of each PIE checkpoint on training vs validation
-logs (under- or over-fitting, mode selection). Prints a table and writes ``bench/results/<--result-name>.json``.
+logs (under- or over-fitting, mode selection). Every run also scores PDM-Closed (privileged) as a reference
+row and splits each row's gap to the human by scene kind. Prints a table and writes
+``bench/results/<--result-name>.json``.
 Every step is resumable: rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
     python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \
         --pie-warmup-steps 150 --pie-lr 7e-4 --pie-gradient-clip 100 --inference-starts 0,4 --mlp-head-ablation
         # the committed run: 63 min of PIE training (bf16-mixed) on 2 cores, as much again for the MLP-head row
+    python bench/learning.py --out /data/learning_ema ... --inference-starts 0 --pie-ema-decay 0.999 \
+        --pie-config trajectory_cls_weight=30 --result-name learning_ema_cls30   # same flags otherwise
     python bench/learning.py --out /tmp/smoke --train-scenes 24 --test-scenes 6 --pie-minutes 1 \
         --ego-epochs 2 --image-size 128x72 --result-name learning_smoke   # pipeline check only
 """
