@@ -18,6 +18,7 @@ from _common_helpers import make_openscene_dataset
 from navsim_ext.agents import ego_status_mlp_agent as ego_mlp
 from navsim_ext.cli.run_dataset_caching import run_dataset_caching
 from navsim_ext.cli.run_training import run_training
+from navsim_ext.training import weight_averaging
 
 REPO = Path(__file__).resolve().parents[1]
 BUILDER_FILES = ["ego_status_feature.gz", "trajectory_target.gz"]
@@ -175,7 +176,7 @@ def test_caching_cli_with_worker_processes(data, tmp_path):
         p.relative_to(tmp_path / "seq") for p in (tmp_path / "seq").rglob("*.gz"))
 
 
-HAS_EMA = hasattr(__import__("pytorch_lightning.callbacks").callbacks, "EMAWeightAveraging")
+HAS_EMA = weight_averaging.EMAWeightAveraging is not None
 needs_ema = pytest.mark.skipif(not HAS_EMA, reason="EMAWeightAveraging needs pytorch-lightning >= 2.5")
 
 
@@ -239,9 +240,7 @@ def test_ema_options_are_checked(monkeypatch):
             ema_callback(bad)
     with pytest.raises(ValueError, match="ema_start_step"):
         ema_callback(0.9, start_step=-1)
-    import pytorch_lightning.callbacks as callbacks
-
-    monkeypatch.delattr(callbacks, "EMAWeightAveraging", raising=False)  # what Lightning 2.2 (NAVSIM's pin) looks like
+    monkeypatch.setattr(weight_averaging, "EMAWeightAveraging", None)  # what Lightning 2.2 (NAVSIM's pin) gives
     with pytest.raises(RuntimeError, match="pytorch-lightning >= 2.5"):
         ema_callback(0.999)
 

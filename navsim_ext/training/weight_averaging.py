@@ -20,26 +20,12 @@ import pytorch_lightning as pl
 # Key under which Lightning's weight averaging keeps the raw (not averaged) weights in a checkpoint.
 RAW_WEIGHTS_KEY = "current_model_state"
 
+try:
+    from pytorch_lightning.callbacks import EMAWeightAveraging
+except ImportError:  # Lightning < 2.5 (NAVSIM pins 2.2.1)
+    EMAWeightAveraging = None
 
-def ema_callback(decay: Optional[float], start_step: int = 0) -> Optional[Any]:
-    """``EMAWeightAveraging(decay)`` updating from optimiser step ``start_step`` on; ``None`` when ``decay`` is None.
-
-    ``decay`` in [0, 1): 0.999 averages over roughly the last 1,000 steps. ValueError for a decay outside that
-    range or a negative start; RuntimeError when the installed Lightning has no weight averaging."""
-    if decay is None:
-        return None
-    decay = float(decay)
-    if not 0.0 <= decay < 1.0:
-        raise ValueError(f"ema_decay={decay}: must be in [0, 1) (e.g. 0.999), or null for no EMA")
-    if int(start_step) < 0:
-        raise ValueError(f"ema_start_step={start_step}: must be >= 0")
-    try:
-        from pytorch_lightning.callbacks import EMAWeightAveraging
-    except ImportError as error:
-        raise RuntimeError(
-            f"ema_decay={decay} needs pytorch-lightning >= 2.5 (EMAWeightAveraging); installed: {pl.__version__}. "
-            "Set ema_decay=null or upgrade Lightning."
-        ) from error
+if EMAWeightAveraging is not None:
 
     class EMAKeepingRawWeights(EMAWeightAveraging):
         """Lightning's EMA, plus: a checkpoint saved *after* fit (``trainer.save_checkpoint``) still holds the raw
@@ -58,6 +44,24 @@ def ema_callback(decay: Optional[float], start_step: int = 0) -> Optional[Any]:
             if self.raw_state is not None and RAW_WEIGHTS_KEY in checkpoint:
                 checkpoint[RAW_WEIGHTS_KEY] = self.raw_state
 
+
+def ema_callback(decay: Optional[float], start_step: int = 0) -> Optional[Any]:
+    """``EMAKeepingRawWeights(decay)`` updating from optimiser step ``start_step`` on; ``None`` when ``decay`` is None.
+
+    ``decay`` in [0, 1): 0.999 averages over roughly the last 1,000 steps. ValueError for a decay outside that
+    range or a negative start; RuntimeError when the installed Lightning has no weight averaging."""
+    if decay is None:
+        return None
+    decay = float(decay)
+    if not 0.0 <= decay < 1.0:
+        raise ValueError(f"ema_decay={decay}: must be in [0, 1) (e.g. 0.999), or null for no EMA")
+    if int(start_step) < 0:
+        raise ValueError(f"ema_start_step={start_step}: must be >= 0")
+    if EMAWeightAveraging is None:
+        raise RuntimeError(
+            f"ema_decay={decay} needs pytorch-lightning >= 2.5 (EMAWeightAveraging); installed: {pl.__version__}. "
+            "Set ema_decay=null or upgrade Lightning."
+        )
     return EMAKeepingRawWeights(decay=decay, update_starting_at_step=int(start_step) or None)
 
 
