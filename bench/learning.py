@@ -256,9 +256,11 @@ def main(argv=None) -> int:
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
     ema = args.pie_ema_decay is not None
-    runner = StepRunner(out, total_steps=CORE_STEPS + 1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1)
+    extra_steps = 1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1  # PDM-Closed ... fit diagnosis
+    runner = StepRunner(out, total_steps=CORE_STEPS + extra_steps)
     core = run_core(cfg, runner)
-    ablation: Dict[str, Any] = dict(pdm_closed_row(cfg, core, runner))
+    reference = pdm_closed_row(cfg, core, runner)
+    ablation: Dict[str, Any] = {}
     if ema:  # the same run's raw weights: what the average adds
         ablation.update(pie_rows(cfg, core, {"pie_raw": {"weights": RAW_WEIGHTS_KEY}}, runner, "raw_weight_rows"))
     if starts:
@@ -270,8 +272,8 @@ def main(argv=None) -> int:
         ablation.update(pie_rows(cfg, core, {"pie_mlp_head": {"diffusion_head": False, "checkpoint": mlp["checkpoint"]}},
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
     fit = fit_diagnosis(cfg, core, runner)
-    print(table({**core["scores"], **ablation}))
-    by_label, by_kind = scene_breakdown(cfg, [*core["scores"], *ablation])
+    print(table({**core["scores"], **reference, **ablation}))
+    by_label, by_kind = scene_breakdown(cfg, [*core["scores"], *reference, *ablation])
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
     print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
@@ -288,7 +290,7 @@ def main(argv=None) -> int:
         "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
-        "scores": core["scores"], "ablations": ablation, "by_scene_label": by_label,
+        "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,
         "by_scene_kind": by_kind,
         "trajectory_fit": fit, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
