@@ -234,6 +234,22 @@ def scene_breakdown(cfg, agents):
             scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
 
 
+def paired_differences(cfg, agents, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
+    """EPDMS of every PIE row minus each baseline (and the EMA row minus its raw weights), per test scene, with a
+    95 % paired-bootstrap interval in points: how much of a gap the choice of the test scenes alone could make
+    (the noise of training - another seed of the same recipe - is not included)."""
+    from navsim_ext.evaluation.compare import paired_score_difference
+    from navsim_ext.synthetic.scene_breakdown import read_token_scores
+
+    scores = {name: {token: values["score"] for token, values in
+                     read_token_scores(cfg.work / f"score_{name}_v2", metrics=("score",)).items()}
+              for name in agents}
+    pairs = [(row, base) for row in agents if row.startswith("pie") for base in baselines if base in scores]
+    if "pie_raw" in scores:
+        pairs.append(("pie", "pie_raw"))
+    return {f"{row} - {base}": paired_score_difference(scores[row], scores[base], seed=cfg.seed) for row, base in pairs}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
@@ -277,6 +293,10 @@ def main(argv=None) -> int:
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
     print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
+    differences = paired_differences(cfg, [*core["scores"], *reference, *ablation])
+    for pair, gap in differences.items():
+        print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
+              f"{gap['high']:+.1f}] over {gap['scenes']} scenes (paired bootstrap)")
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     for name, splits in fit.items():
         for split, values in splits.items():
@@ -291,7 +311,7 @@ def main(argv=None) -> int:
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,
-        "by_scene_kind": by_kind,
+        "by_scene_kind": by_kind, "paired_differences": differences,
         "trajectory_fit": fit, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
