@@ -305,6 +305,7 @@ def main(argv=None) -> int:
     result = {
         "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                              "torch": torch.__version__, "python": platform.python_version(),
+                                             # of this invocation; training's own is under training.<row>
                                              "load_average_start_end": [round(load_start[0], 2),
                                                                         round(os.getloadavg()[0], 2)]},
         "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],

@@ -75,7 +75,7 @@ def train(cfg) -> Dict[str, Any]:
 
     from navsim_ext.cli.run_training import run_training
 
-    start = time.perf_counter()
+    start, load_start = time.perf_counter(), os.getloadavg()[0]
     threads, cores = torch.get_num_threads(), training_threads()
     torch.set_num_threads(cores)
     try:
@@ -92,6 +92,8 @@ def train(cfg) -> Dict[str, Any]:
             "training_s": round(time.perf_counter() - start, 1), "steps": int(run.trainer.global_step),
             "epochs": int(run.trainer.current_epoch), "train_samples": len(run.train_data),
             "val_samples": len(run.val_data), "torch_threads": cores,
+            # 1-min load around training: the wall time above depends on what else shared the cores
+            "load_average_start_end": [round(load_start, 2), round(os.getloadavg()[0], 2)],
             "precision": str(cfg.trainer.params.get("precision", "32-true"))}
 
 
