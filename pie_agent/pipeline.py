@@ -35,6 +35,9 @@ AGENTS = ("constant_velocity", "ego_status_mlp", "pie", "human")
 TRAINED = {"ego_status_mlp": "ego_status_mlp_agent", "pie": "pie_agent_small"}  # name -> Hydra agent config
 SMALL_SPLIT_TOKENS = 100  # below this, scoring/caching run in-process: a spawned pool's start-up costs more
 CORE_STEPS = 9
+# PIEConfig fields that the pipeline itself sets (--pie-config refuses them) and those in the agent YAML's config
+PIPELINE_SET_FIELDS = {"anchor_path": "the anchors step", "lr": "--pie-lr"}
+YAML_CONFIG_FIELDS = ("anchor_path", "lr", "weight_decay")
 
 
 @dataclass
@@ -79,6 +82,8 @@ class PipelineConfig:
             name = item.split("=", 1)[0]
             if "=" not in item or name not in fields:
                 raise ValueError(f"--pie-config {item!r}: expected FIELD=VALUE with FIELD a PIEConfig field")
+            if name in PIPELINE_SET_FIELDS:
+                raise ValueError(f"--pie-config {item!r}: {name} is set by {PIPELINE_SET_FIELDS[name]}")
         if self.sensor_frames not in ("all", "history"):
             raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
 
@@ -170,7 +175,9 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
-    extra = [f"+agent.config.{item}" for item in cfg.pie_config]
+    # "+" adds a key the agent YAML's config node lacks; "++" overrides one it has (Hydra refuses "+" there)
+    extra = [f"{'++' if item.split('=', 1)[0] in YAML_CONFIG_FIELDS else '+'}agent.config.{item}"
+             for item in cfg.pie_config]
     if cfg.pie_ema_decay is not None:  # listed only when set: runs made before the option keep their step keys
         extra += [f"ema_decay={cfg.pie_ema_decay}", f"ema_start_step={cfg.pie_warmup_steps}"]
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,

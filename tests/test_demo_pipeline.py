@@ -282,7 +282,7 @@ def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_pat
 
     plain = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5)
     tuned = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5, pie_ema_decay=0.99,
-                           pie_config=("trajectory_cls_weight=30", "focal_gamma=1.5"))
+                           pie_config=("trajectory_cls_weight=30", "focal_gamma=1.5", "weight_decay=0.05"))
     base = agent_overrides(plain, "pie", "a.npz")
     extra = agent_overrides(tuned, "pie", "a.npz")
     assert not any("ema" in o or "cls_weight" in o for o in base)  # earlier runs keep their step keys
@@ -292,8 +292,8 @@ def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_pat
                       overrides=["agent=pie_agent_small", *[o for o in extra if "anchor_path" not in o]])
     assert cfg.ema_decay == 0.99 and cfg.ema_start_step == 5
     config = instantiate(cfg.agent).config
-    assert config.trajectory_cls_weight == 30.0 and config.focal_gamma == 1.5
-    for bad in ("trajectory_cls_weight", "no_such_field=1"):
+    assert config.trajectory_cls_weight == 30.0 and config.focal_gamma == 1.5 and config.weight_decay == 0.05
+    for bad in ("trajectory_cls_weight", "no_such_field=1", "lr=1e-3"):
         with pytest.raises(ValueError, match="pie-config"):
             PipelineConfig(out="x", pie_config=(bad,))
     with pytest.raises(ValueError, match="pie-ema-decay"):
