@@ -70,6 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "an extra row pie_raw scores the raw weights of the same run")
     p.add_argument("--pie-config", action="append", default=[], metavar="FIELD=VALUE",
                    help="PIEConfig override for PIE's training, repeatable (e.g. trajectory_cls_weight=30)")
+    p.add_argument("--pie-seed", type=int, default=None,
+                   help="seed of PIE's training only (--seed makes the world; PIE trains with seed 0 by default)")
     p.add_argument("--ego-epochs", type=int, default=50)
     p.add_argument("--inference-starts", default="",
                    help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
@@ -265,7 +267,8 @@ def main(argv=None) -> int:
                          pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
                          pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
                          pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip,
-                         pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config))
+                         pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config),
+                         pie_seed=args.pie_seed)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)

@@ -62,6 +62,7 @@ class PipelineConfig:
     pie_gradient_clip: float = 0.0  # > 0: clip PIE's global gradient norm (Lightning gradient_clip_val)
     pie_ema_decay: Optional[float] = None  # EMA of PIE's weights from the end of warm-up (training ema_decay)
     pie_config: Tuple[str, ...] = ()  # "field=value" PIEConfig overrides of PIE's training, e.g. loss weights
+    pie_seed: Optional[int] = None  # seed of PIE's training (default: default_training.yaml's 0); not the world's
     ego_epochs: int = 50
 
     def __post_init__(self) -> None:
@@ -178,8 +179,11 @@ def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     # "+" adds a key the agent YAML's config node lacks; "++" overrides one it has (Hydra refuses "+" there)
     extra = [f"{'++' if item.split('=', 1)[0] in YAML_CONFIG_FIELDS else '+'}agent.config.{item}"
              for item in cfg.pie_config]
-    if cfg.pie_ema_decay is not None:  # listed only when set: runs made before the option keep their step keys
+    # listed only when set: runs made before these options keep their step keys
+    if cfg.pie_ema_decay is not None:
         extra += [f"ema_decay={cfg.pie_ema_decay}", f"ema_start_step={cfg.pie_warmup_steps}"]
+    if cfg.pie_seed is not None:
+        extra.append(f"seed={cfg.pie_seed}")
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
                          steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps, precision=cfg.pie_precision,
                          gradient_clip=cfg.pie_gradient_clip) + extra

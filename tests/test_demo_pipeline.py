@@ -281,16 +281,16 @@ def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_pat
     from pie_agent.pipeline import agent_overrides
 
     plain = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5)
-    tuned = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5, pie_ema_decay=0.99,
+    tuned = PipelineConfig(out=str(tmp_path), pie_steps=40, pie_warmup_steps=5, pie_ema_decay=0.99, pie_seed=7,
                            pie_config=("trajectory_cls_weight=30", "focal_gamma=1.5", "weight_decay=0.05"))
     base = agent_overrides(plain, "pie", "a.npz")
     extra = agent_overrides(tuned, "pie", "a.npz")
-    assert not any("ema" in o or "cls_weight" in o for o in base)  # earlier runs keep their step keys
+    assert not any("ema" in o or "cls_weight" in o or "seed" in o for o in base)  # earlier runs keep their keys
     assert extra[:len(base)] == base
     with initialize_config_module(config_module="navsim_ext.configs.training", version_base=None):
         cfg = compose(config_name="default_training",
                       overrides=["agent=pie_agent_small", *[o for o in extra if "anchor_path" not in o]])
-    assert cfg.ema_decay == 0.99 and cfg.ema_start_step == 5
+    assert cfg.ema_decay == 0.99 and cfg.ema_start_step == 5 and cfg.seed == 7
     config = instantiate(cfg.agent).config
     assert config.trajectory_cls_weight == 30.0 and config.focal_gamma == 1.5 and config.weight_decay == 0.05
     for bad in ("trajectory_cls_weight", "no_such_field=1", "lr=1e-3"):
