@@ -225,31 +225,33 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
                       title="trajectory fit on training vs validation logs")
 
 
-def scene_breakdown(cfg, agents):
+def token_scores(cfg, agents) -> Dict[str, Dict[str, Dict[str, float]]]:
+    """``{agent: {token: {metric: value}}}`` of every row's v2 (EPDMS) per-token CSV, read once for both uses below."""
+    from navsim_ext.synthetic.scene_breakdown import read_token_scores
+
+    return {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
+
+
+def scene_breakdown(cfg, scores):
     """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split, and per scene
     kind (site, ego manoeuvre) with the points of each agent's EPDMS gap to the human that each kind accounts for."""
-    from navsim_ext.synthetic.scene_breakdown import (read_scene_kinds, read_scene_labels, read_token_scores,
-                                                      scores_by_label)
+    from navsim_ext.synthetic.scene_breakdown import read_scene_kinds, read_scene_labels, scores_by_label
 
-    scores = {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
     return (scores_by_label(read_scene_labels(cfg.root), scores),
             scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
 
 
-def paired_differences(cfg, agents, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
+def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
     """EPDMS of every PIE row minus each baseline (and the EMA row minus its raw weights), per test scene, with a
     95 % paired-bootstrap interval in points: how much of a gap the choice of the test scenes alone could make
     (the noise of training - another seed of the same recipe - is not included)."""
     from navsim_ext.evaluation.compare import paired_score_difference
-    from navsim_ext.synthetic.scene_breakdown import read_token_scores
 
-    scores = {name: {token: values["score"] for token, values in
-                     read_token_scores(cfg.work / f"score_{name}_v2", metrics=("score",)).items()}
-              for name in agents}
-    pairs = [(row, base) for row in agents if row.startswith("pie") for base in baselines if base in scores]
-    if "pie_raw" in scores:
+    epdms = {name: {token: values["score"] for token, values in per_token.items()} for name, per_token in scores.items()}
+    pairs = [(row, base) for row in epdms if row.startswith("pie") for base in baselines if base in epdms]
+    if "pie_raw" in epdms:
         pairs.append(("pie", "pie_raw"))
-    return {f"{row} - {base}": paired_score_difference(scores[row], scores[base], seed=cfg.seed) for row, base in pairs}
+    return {f"{row} - {base}": paired_score_difference(epdms[row], epdms[base], seed=seed) for row, base in pairs}
 
 
 def main(argv=None) -> int:
@@ -292,11 +294,12 @@ def main(argv=None) -> int:
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
     fit = fit_diagnosis(cfg, core, runner)
     print(table({**core["scores"], **reference, **ablation}))
-    by_label, by_kind = scene_breakdown(cfg, [*core["scores"], *reference, *ablation])
+    scores = token_scores(cfg, [*core["scores"], *reference, *ablation])
+    by_label, by_kind = scene_breakdown(cfg, scores)
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
     print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
-    differences = paired_differences(cfg, [*core["scores"], *reference, *ablation])
+    differences = paired_differences(scores, seed=cfg.seed)
     for pair, gap in differences.items():
         print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
               f"{gap['high']:+.1f}] over {gap['scenes']} scenes (paired bootstrap)")

@@ -35,9 +35,16 @@ AGENTS = ("constant_velocity", "ego_status_mlp", "pie", "human")
 TRAINED = {"ego_status_mlp": "ego_status_mlp_agent", "pie": "pie_agent_small"}  # name -> Hydra agent config
 SMALL_SPLIT_TOKENS = 100  # below this, scoring/caching run in-process: a spawned pool's start-up costs more
 CORE_STEPS = 9
-# PIEConfig fields that the pipeline itself sets (--pie-config refuses them) and those in the agent YAML's config
+# PIEConfig fields that the pipeline itself sets (--pie-config refuses them)
 PIPELINE_SET_FIELDS = {"anchor_path": "the anchors step", "lr": "--pie-lr"}
-YAML_CONFIG_FIELDS = ("anchor_path", "lr", "weight_decay")
+
+
+def yaml_config_fields() -> List[str]:
+    """Keys of the ``config`` node of PIE's training YAML (``pie_agent/configs/agent/<TRAINED['pie']>.yaml``)."""
+    import pie_agent.configs
+
+    path = Path(pie_agent.configs.__file__).parent / "agent" / f"{TRAINED['pie']}.yaml"
+    return list(yaml.safe_load(path.read_text())["config"])
 
 
 @dataclass
@@ -177,8 +184,8 @@ def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
     # "+" adds a key the agent YAML's config node lacks; "++" overrides one it has (Hydra refuses "+" there)
-    extra = [f"{'++' if item.split('=', 1)[0] in YAML_CONFIG_FIELDS else '+'}agent.config.{item}"
-             for item in cfg.pie_config]
+    in_yaml = yaml_config_fields() if cfg.pie_config else []
+    extra = [f"{'++' if item.split('=', 1)[0] in in_yaml else '+'}agent.config.{item}" for item in cfg.pie_config]
     # listed only when set: runs made before these options keep their step keys
     if cfg.pie_ema_decay is not None:
         extra += [f"ema_decay={cfg.pie_ema_decay}", f"ema_start_step={cfg.pie_warmup_steps}"]
