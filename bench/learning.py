@@ -72,6 +72,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="PIEConfig override for PIE's training, repeatable (e.g. trajectory_cls_weight=30)")
     p.add_argument("--pie-seed", type=int, default=None,
                    help="seed of PIE's training only (--seed makes the world; PIE trains with seed 0 by default)")
+    p.add_argument("--pie-keep-checkpoints", action="store_true",
+                   help="keep every epoch checkpoint of PIE's training (~145 MB each) for --learning-curve-every")
+    p.add_argument("--learning-curve-every", type=int, default=0, metavar="K",
+                   help="also score every K-th epoch checkpoint the PIE run kept (paper inference and each "
+                        "--inference-starts value): EPDMS against the optimiser step, JSON learning_curve + PNG")
     p.add_argument("--ego-epochs", type=int, default=50)
     p.add_argument("--inference-starts", default="",
                    help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
@@ -160,6 +165,48 @@ def variant_checkpoint(cfg, core: Dict[str, Any], name: str, variant: Dict[str, 
     plain = cfg.work / f"{name}_weights.pt"
     torch.save(load_agent_state_dict(path, key=variant["weights"]), plain)
     return str(plain)
+
+
+def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts, final_scores: Dict[str, Any]) -> Dict[str, Any]:
+    """Score every ``every``-th kept epoch checkpoint of the PIE run like the final weights (one row per
+    inference start) and join them with the final weights' rows (``final_scores``: pie, pie_t<k>) and the
+    validation losses: :mod:`pie_agent.learning_curve`."""
+    from pie_agent.config import PIEConfig
+    from pie_agent.learning_curve import curve_points, epoch_checkpoints, select_points, val_losses_by_epoch
+    from pie_agent.pipeline_train import metrics_rows
+
+    training = core["training"]["pie"]
+    kept = epoch_checkpoints(Path(training["checkpoint"]).parent)
+    points = select_points(kept, every, training["steps"])
+    paper = f"t{PIEConfig().inference_start_timestep}"
+    others = [k for k in starts if f"t{k}" != paper]
+    names = {str(p["step"]): {paper: f"pie_step{p['step']}", **{f"t{k}": f"pie_step{p['step']}_t{k}" for k in others}}
+             for p in points}
+    variants = {}
+    for point in points:
+        for label, name in names[str(point["step"])].items():
+            start = {} if label == paper else {"inference_start_timestep": int(label[1:])}
+            variants[name] = {"checkpoint": point["path"], **start}
+    print(f"learning curve: {len(kept)} epoch checkpoints kept, scoring {len(points)} of them", file=sys.stderr)
+    scores = pie_rows(cfg, core, variants, runner, "learning_curve") if variants else {}
+    final = {"epoch": training["epochs"], "step": training["steps"],
+             "rows": {paper: "pie", **{f"t{k}": f"pie_t{k}" for k in others}}}
+    entries = curve_points(points, {**final_scores, **scores}, names,
+                           val_losses_by_epoch(metrics_rows(Path(training["output_dir"]))), final)
+    return {"every": every, "kept_checkpoints": len(kept), "points": entries, "scores": scores}
+
+
+def curve_report(cfg, curve: Dict[str, Any], baselines: Dict[str, Any], tokens) -> str:
+    """Paired differences to the final weights (``tokens``: per-token scores of every row, :func:`token_scores`),
+    the PNG (baselines as lines) and the text table of ``curve``."""
+    from pie_agent.learning_curve import add_differences_to_final, curve_table, plot_learning_curve
+
+    add_differences_to_final(curve["points"], {row: {token: values["score"] for token, values in per_token.items()}
+                                               for row, per_token in tokens.items()}, seed=cfg.seed)
+    shown = [n for n in ("ego_status_mlp", "constant_velocity", "pdm_closed", "human") if n in baselines]
+    curve["png"] = plot_learning_curve(curve["points"], {n: baselines[n]["EPDMS"]["score"] for n in shown},
+                                       str(cfg.work / "learning_curve.png"))
+    return f"learning curve (PNG {curve['png']}):\n{curve_table(curve['points'])}"
 
 
 def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
@@ -270,14 +317,18 @@ def main(argv=None) -> int:
                          pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
                          pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip,
                          pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config),
-                         pie_seed=args.pie_seed)
+                         pie_seed=args.pie_seed, pie_keep_checkpoints=args.pie_keep_checkpoints)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps"], out)
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
     ema = args.pie_ema_decay is not None
-    extra_steps = 1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + 1  # PDM-Closed ... fit diagnosis
+    curve_every = args.learning_curve_every
+    if curve_every < 0:
+        raise ValueError(f"--learning-curve-every must be >= 0, got {curve_every}")
+    extra_steps = (1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + (curve_every > 0)
+                   + 1)  # PDM-Closed ... fit diagnosis
     runner = StepRunner(out, total_steps=CORE_STEPS + extra_steps)
     core = run_core(cfg, runner)
     reference = pdm_closed_row(cfg, core, runner)
@@ -292,6 +343,8 @@ def main(argv=None) -> int:
         core["training"]["pie_mlp_head"] = mlp
         ablation.update(pie_rows(cfg, core, {"pie_mlp_head": {"diffusion_head": False, "checkpoint": mlp["checkpoint"]}},
                                  runner, "mlp_head_rows", upstream="train_pie_mlp_head"))
+    curve = learning_curve(cfg, core, runner, curve_every, starts, {**core["scores"], **ablation}) \
+        if curve_every else None
     fit = fit_diagnosis(cfg, core, runner)
     print(table({**core["scores"], **reference, **ablation}))
     scores = token_scores(cfg, [*core["scores"], *reference, *ablation])
@@ -303,6 +356,9 @@ def main(argv=None) -> int:
     for pair, gap in differences.items():
         print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
               f"{gap['high']:+.1f}] over {gap['scenes']} scenes (paired bootstrap)")
+    if curve:
+        print(curve_report(cfg, curve, {**core["scores"], **reference},
+                           {**scores, **token_scores(cfg, curve["scores"])}))
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     for name, splits in fit.items():
         for split, values in splits.items():
@@ -319,7 +375,7 @@ def main(argv=None) -> int:
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,
         "by_scene_kind": by_kind, "paired_differences": differences,
-        "trajectory_fit": fit, "steps": runner.timings,
+        "trajectory_fit": fit, "learning_curve": curve, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
         "this_invocation_s": round(time.perf_counter() - started, 1),

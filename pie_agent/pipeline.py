@@ -70,6 +70,7 @@ class PipelineConfig:
     pie_ema_decay: Optional[float] = None  # EMA of PIE's weights from the end of warm-up (training ema_decay)
     pie_config: Tuple[str, ...] = ()  # "field=value" PIEConfig overrides of PIE's training, e.g. loss weights
     pie_seed: Optional[int] = None  # seed of PIE's training (default: default_training.yaml's 0); not the world's
+    pie_keep_checkpoints: bool = False  # keep every epoch's checkpoint of PIE's training (learning curve)
     ego_epochs: int = 50
 
     def __post_init__(self) -> None:
@@ -193,7 +194,7 @@ def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
         extra.append(f"seed={cfg.pie_seed}")
     return pie_overrides(cfg.pie_preset, anchors, cfg.pie_lr, cfg.pie_minutes, cfg.pie_batch_size,
                          steps=cfg.pie_steps, warmup_steps=cfg.pie_warmup_steps, precision=cfg.pie_precision,
-                         gradient_clip=cfg.pie_gradient_clip) + extra
+                         gradient_clip=cfg.pie_gradient_clip, keep_checkpoints=cfg.pie_keep_checkpoints) + extra
 
 
 def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:

@@ -129,8 +129,9 @@ def ego_mlp_overrides(epochs: int) -> List[str]:
 
 def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_size: int,
                   visualization_every_n_steps: int = 100, steps: int = 0, warmup_steps: int = 0,
-                  precision: str = "32-true", gradient_clip: float = 0.0) -> List[str]:
-    """PIE under a budget, one checkpoint kept: ``steps`` > 0 trains that many optimiser steps with a per-step
+                  precision: str = "32-true", gradient_clip: float = 0.0, keep_checkpoints: bool = False) -> List[str]:
+    """PIE under a budget, one epoch checkpoint kept (every one with ``keep_checkpoints``, for a learning curve;
+    ~145 MB each for the small preset): ``steps`` > 0 trains that many optimiser steps with a per-step
     warm-up + cosine lr (reproducible whatever else runs on the machine); otherwise ``minutes`` of wall time
     (``max_time``) at a constant lr. ``precision``: a Lightning precision (see :func:`training_precision`);
     ``gradient_clip`` > 0 clips the global gradient norm (PIE small's is ~100-400 per batch of 8)."""
@@ -146,7 +147,7 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
             f"trainer.params.precision={training_precision(precision)}",
             f"trainer.params.gradient_clip_val={float(gradient_clip)}",
             f"dataloader.params.batch_size={batch_size}", "dataloader.params.num_workers=1",
-            "trainer.params.log_every_n_steps=5", "checkpoint.save_top_k=1"]
+            "trainer.params.log_every_n_steps=5", f"checkpoint.save_top_k={-1 if keep_checkpoints else 1}"]
 
 
 __all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
