@@ -22,7 +22,8 @@ from navsim_ext.maps import (
     CARPARK_AREA, INTERSECTION, LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, route_centerline,
 )
 from navsim_ext.pdm.cache import MetricCache, load_metric_cache, save_metric_cache
-from navsim_ext.pdm.observation_builder import forecast_tracks, interpolate_tracks, red_light_frames, track_observations
+from navsim_ext.pdm.observation_builder import (forecast_tracks, interpolate_tracks,
+                                                pdm_nearest_tracks, red_light_frames, track_observations)
 from navsim_ext.pdm.official_convert import box_corners
 from navsim_ext.pdm.pdm_closed import PDMClosedConfig, PlannerWorld, plan
 from navsim_ext.pdm.states import STATE_SIZE
@@ -93,8 +94,42 @@ def drivable_area_map(map_api, center_xy: Sequence[float]) -> Tuple[List[str], n
     return tokens, np.array(types, dtype=np.int64), np.array(polygons + [None], dtype=object)[:-1]
 
 
-def _speed_limit(map_api, pose: np.ndarray) -> Optional[float]:
-    lane, _ = map_api.nearest_lane(pose)
+def starting_lane(map_api, ego_state: np.ndarray, ego_box: np.ndarray, route_lane_ids: Sequence[str]):
+    """The lane whose speed limit PDM-Closed's policies use (``AbstractPDMPlanner._get_starting_lane``), or None.
+
+    Among the route's lanes / connectors containing the rear axle, the one whose baseline heading at the vertex
+    nearest the rear axle is closest to the ego's; without one, the first route lane containing the ego's box
+    centre, else the route lane nearest the ego's footprint.
+    """
+    import shapely
+
+    from navsim_ext.common.se2 import normalize_angle
+    from navsim_ext.maps.geometry import headings
+
+    lanes = [map_api.get_lane(lane_id) for lane_id in route_lane_ids]
+    rear = shapely.Point(float(ego_state[0]), float(ego_state[1]))
+    best, best_error = None, np.inf
+    for lane in lanes:
+        if lane.polygon.intersects(rear):
+            nearest = int(np.argmin(np.linalg.norm(lane.centerline - ego_state[:2], axis=1)))
+            error = abs(float(normalize_angle(headings(lane.centerline)[nearest] - ego_state[2])))
+            if error < best_error:
+                best, best_error = lane, error
+    if best is not None:
+        return best
+    center, footprint = shapely.Point(*ego_box.mean(axis=0)), shapely.Polygon(ego_box)
+    closest = np.inf
+    for lane in lanes:
+        if lane.polygon.contains(center):
+            return lane
+        distance = lane.polygon.distance(footprint)
+        if distance < closest:
+            best, closest = lane, distance
+    return best
+
+
+def _speed_limit(map_api, ego_state: np.ndarray, ego_box: np.ndarray, route_lane_ids: Sequence[str]) -> Optional[float]:
+    lane = starting_lane(map_api, ego_state, ego_box, route_lane_ids)
     return None if lane is None else lane.speed_limit_mps
 
 
@@ -103,7 +138,8 @@ def _planner_cache(base: Dict[str, Any], tracks: Dict[str, dict], red: Tuple, eg
     forecast = forecast_tracks(tracks, OBSERVATION_FRAMES)
     red_tokens, red_polygons, red_active = red
     held = np.repeat(red_active[:1], OBSERVATION_FRAMES, axis=0)
-    fields = dict(base)
+    fields = {k: v for k, v in base.items() if k not in ("source", "collided_track_ids", "reference_times_us",
+                                                          "reference_poses")}
     fields.update(forecast)
     fields.update(scene_type=1, human_poses=None, past_human_times_us=None, past_human_states=None,
                   red_light_tokens=red_tokens, red_light_polygons=red_polygons, red_light_active=held,
@@ -139,7 +175,25 @@ def _planner_world(planner_cache: MetricCache, tracks: Dict[str, dict], num_fram
         obstacle_velocity=np.concatenate([velocity, np.zeros((len(reds), 2))]),
         obstacle_heading=np.concatenate([heading, np.zeros(len(reds))]),
         ignored=ignored,
+        is_red_light=np.r_[np.zeros(len(current), dtype=bool), np.ones(len(reds), dtype=bool)],
     )
+
+
+def run_pdm_closed(fields: Dict[str, Any], tracks: Dict[str, dict], speed_limit: Optional[float],
+                   config: Optional[PDMClosedConfig] = None) -> Dict[str, np.ndarray]:
+    """PDM-Closed as metric caching runs it at t0 (:func:`navsim_ext.pdm.pdm_closed.plan`'s result).
+
+    ``fields``: :class:`MetricCache` keyword arguments of the scene (ego state, centerline, red lights, map, ...;
+    the reference trajectory is not needed); ``tracks``: the objects of t0 (``track_observations`` layout);
+    ``speed_limit``: of the ego's lane [m/s] (None: ``fallback_target_velocity``).
+    """
+    config = config or PDMClosedConfig()
+    ego_state = fields["ego_state"]
+    seen = pdm_nearest_tracks(tracks, fields["ego_box_corners"].mean(axis=0))  # what PDM's object manager keeps
+    red = (fields["red_light_tokens"], fields["red_light_polygons"], fields["red_light_active"])
+    planner_cache = _planner_cache(dict(fields, version="v2"), seen, red, ego_state)
+    world = _planner_world(planner_cache, seen, config.trajectory_steps + 1)
+    return plan(ego_state, fields["centerline"], speed_limit, world, planner_cache, config)
 
 
 def build_metric_cache(scene, map_api=None, pdm_config: Optional[PDMClosedConfig] = None, version: str = "v2") -> MetricCache:
@@ -191,10 +245,8 @@ def build_metric_cache(scene, map_api=None, pdm_config: Optional[PDMClosedConfig
         route_lane_ids=route_lane_ids, centerline=centerline,
     )
     base.update(observation)
-    planner_cache = _planner_cache(dict(base, version="v2"), tracks, red, ego_state)
     config = pdm_config or PDMClosedConfig()
-    world = _planner_world(planner_cache, tracks, config.trajectory_steps + 1)
-    result = plan(ego_state, centerline, _speed_limit(map_api, ego_state), world, planner_cache, config)
+    result = run_pdm_closed(base, tracks, _speed_limit(map_api, ego_state, ego_box, route_lane_ids), config)
     trajectory = result["trajectory"]
     if version == "v1":  # v1.1 caches: no lights, no human future / past (PDM-Closed still saw the lights)
         base.update(red_light_tokens=[], red_light_polygons=np.empty(0, dtype=object),

@@ -7,7 +7,7 @@
   each 2 Hz light status repeated for its five 10 Hz steps; a red light on a route lane connector becomes the
   obstacle polygon ``red_light_<lane connector id>``.
 * ``forecast_tracks`` — ``PDMObservation.update`` as PDM-Closed sees the world: the current boxes, agents moved at
-  constant velocity, static objects held.
+  constant speed along their heading (5 Hz, held in between), static objects held.
 """
 from __future__ import annotations
 
@@ -21,6 +21,9 @@ TRACKED_OBJECT_TYPES = {"vehicle": 0, "pedestrian": 1, "bicycle": 2, "traffic_co
                         "czone_sign": 5, "generic_object": 6}
 AGENT_TYPES = (0, 1, 2)  # nuPlan AGENT_TYPES: vehicle, pedestrian, bicycle
 DT = 0.1
+OBSERVATION_SAMPLE_RES = 2  # PDMObservation's default observation_sample_res: PDM-Closed's forecast at 5 Hz
+MAX_DYNAMIC_OBJECTS = {0: 50, 1: 25, 2: 10}  # PDMObjectManager: nearest vehicles, pedestrians, bicycles kept
+MAX_STATIC_OBJECTS = 50
 
 
 def _global_boxes(ego_pose: np.ndarray, boxes: np.ndarray, velocities: np.ndarray) -> np.ndarray:
@@ -101,21 +104,55 @@ def interpolate_tracks(tracks: Dict[str, dict], num_frames: int = 41, dt: float 
     }
 
 
-def forecast_tracks(tracks: Dict[str, dict], num_frames: int, dt: float = DT) -> Dict[str, np.ndarray]:
-    """PDM-Closed's world model: tracks present at t = 0 only, agents at constant velocity, statics held."""
+def forecast_tracks(tracks: Dict[str, dict], num_frames: int, dt: float = DT,
+                   sample_res: int = OBSERVATION_SAMPLE_RES) -> Dict[str, np.ndarray]:
+    """PDM-Closed's world model (``PDMObservation.update`` + ``PDMObjectManager``): tracks present at t = 0 only.
+
+    An agent moves at its speed ``|v|`` along its own heading (the reversed heading when its velocity points
+    backwards), not along the velocity vector; static objects are held. The boxes are computed every
+    ``sample_res`` steps and held in between (frame t shows time ``sample_res * (t // sample_res) * dt``), as
+    PDM-Closed's observation does. Select the objects first with :func:`pdm_nearest_tracks`.
+    """
     current = {token: t for token, t in tracks.items() if abs(t["samples"][0, 0]) < 1e-9}
     k = len(current)
     corners = np.full((num_frames, k, 4, 2), np.nan, dtype=np.float64)
-    velocity = np.zeros((k, 2), dtype=np.float64)
+    held_times = (np.arange(num_frames) // sample_res) * sample_res * dt
     for j, track in enumerate(current.values()):
         first = track["samples"][0]
         base = box_corners(first[1], first[2], first[3], track["length"], track["width"])
-        velocity[j] = first[4:6]
-        corners[:, j] = base[None] + (np.arange(num_frames) * dt)[:, None, None] * velocity[j][None, None, :]
+        corners[:, j] = base[None] + held_times[:, None, None] * pdm_forecast_velocity(track)[None, None, :]
     arrays = interpolate_tracks(current, 1, dt) if k else interpolate_tracks({}, 1, dt)
     arrays["object_present"] = np.ones((num_frames, k), dtype=bool)
     arrays["object_corners"] = corners
     return arrays
+
+
+def pdm_nearest_tracks(tracks: Dict[str, dict], center_xy: np.ndarray) -> Dict[str, dict]:
+    """The tracks present at t = 0 that PDM-Closed keeps (``PDMObjectManager.get_nearest_objects``): the nearest
+    ``MAX_STATIC_OBJECTS`` static objects, then per agent class the nearest ``MAX_DYNAMIC_OBJECTS[class]``, by
+    box-centre distance to ``center_xy`` (the ego's box centre), in that order."""
+    current = [(token, t) for token, t in tracks.items() if abs(t["samples"][0, 0]) < 1e-9]
+
+    def nearest(items, limit):
+        distance = [float(np.hypot(*(t["samples"][0, 1:3] - center_xy))) for _, t in items]
+        return [items[i] for i in np.argsort(distance, kind="stable")[:limit]]
+
+    kept = nearest([(k, t) for k, t in current if t["type"] not in AGENT_TYPES], MAX_STATIC_OBJECTS)
+    for type_id, limit in MAX_DYNAMIC_OBJECTS.items():
+        kept += nearest([(k, t) for k, t in current if t["type"] == type_id], limit)
+    return dict(kept)
+
+
+def pdm_forecast_velocity(track: dict) -> np.ndarray:
+    """Global (vx, vy) PDM-Closed moves a track with: speed along the heading, or against it when the velocity
+    points more than 90 degrees away from the heading (``PDMObjectManager.add_object``); 0 for static types."""
+    if track["type"] not in AGENT_TYPES:
+        return np.zeros(2)
+    _, _, _, heading, vx, vy = track["samples"][0]
+    speed = float(np.hypot(vx, vy))
+    forward = abs(np.angle(np.exp(1j * (heading - np.arctan2(vy, vx))))) < np.pi / 2
+    direction = heading if forward else heading + np.pi
+    return speed * np.array([np.cos(direction), np.sin(direction)])
 
 
 def red_light_frames(

@@ -175,6 +175,25 @@ def _check_time_indices(obs: Any, where: str) -> None:
                                f"_global_to_local_idcs) is not supported")
 
 
+def current_tracks(obj: Any, source: str = "<metric cache>") -> Dict[str, dict]:
+    """The objects an official v2 cache saw at t0 (``current_tracked_objects``) as
+    ``observation_builder.track_observations`` tracks: ``{token: {type, length, width, first_us, samples (1, 6) =
+    0, x, y, heading, vx, vy}}`` (box centre, global; velocity 0 for static objects) - what PDM-Closed planned on."""
+    frames = _req(obj, "current_tracked_objects", source)
+    if len(frames) != 1:
+        raise CacheFormatError(f"{source}: expected one current DetectionsTracks, found {len(frames)}")
+    tracks: Dict[str, dict] = {}
+    for item in frames[0].tracked_objects.tracked_objects:
+        box, center = item._box, item._box._center
+        velocity = vars(item).get("_velocity")
+        vx, vy = (_f(velocity._x), _f(velocity._y)) if velocity is not None else (0.0, 0.0)
+        tracks[str(item._metadata.track_token)] = {
+            "type": int(item._tracked_object_type), "length": _f(box._length), "width": _f(box._width),
+            "first_us": int(item._metadata.timestamp_us),
+            "samples": np.array([[0.0, _f(center.x), _f(center.y), _f(center.heading), vx, vy]])}
+    return tracks
+
+
 def convert_official(obj: Any, source: str = "<metric cache>") -> Dict[str, Any]:
     """Stand-in ``MetricCache`` (v2 or v1.1) -> keyword arguments of :class:`navsim_ext.pdm.cache.MetricCache`."""
     if not isinstance(obj, StandIn):
