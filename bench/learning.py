@@ -189,7 +189,9 @@ def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts, final_
             variants[name] = {"checkpoint": point["path"], **start}
     print(f"learning curve: {len(kept)} epoch checkpoints kept, scoring {len(points)} of them", file=sys.stderr)
     scores = pie_rows(cfg, core, variants, runner, "learning_curve") if variants else {}
-    final = {"epoch": training["epochs"], "step": training["steps"],
+    # the final step may end inside an epoch: label it with that epoch's index, as the checkpoint files are
+    final_epoch = next((c["epoch"] for c in kept if c["step"] >= training["steps"]), training["epochs"] - 1)
+    final = {"epoch": final_epoch, "step": training["steps"],
              "rows": {paper: "pie", **{f"t{k}": f"pie_t{k}" for k in others}}}
     entries = curve_points(points, {**final_scores, **scores}, names,
                            val_losses_by_epoch(metrics_rows(Path(training["output_dir"]))), final)

@@ -47,7 +47,8 @@ def plan_errors(cache, raw, source: str, limit: float):
 
 def search_limit(cache, raw, source: str):
     """Best speed limit: a 0.25 m/s grid, a 0.0125 m/s grid around its best value, then a bounded scalar search
-    (the error is V-shaped around the true limit); returns (limit, errors at it, whether the limit matters)."""
+    (the error is V-shaped around the true limit) and the roundings of its result to 2-6 decimals; returns
+    (limit, errors at it, whether the limit matters)."""
     from scipy.optimize import minimize_scalar
 
     def error(limit: float) -> float:
@@ -63,7 +64,9 @@ def search_limit(cache, raw, source: str):
         if error(best) > EXACT_M:
             found = minimize_scalar(error, bounds=(best - 0.0125, best + 0.0125), method="bounded",
                                     options={"xatol": 1e-9})
-            best = float(found.x) if found.fun < error(best) else best
+            # maps give limits to a few decimals; the search lands within xatol of one, not on it
+            candidates = [best, float(found.x)] + [round(float(found.x), k) for k in range(2, 7)]
+            best = min(candidates, key=error)
     return best, plan_errors(cache, raw, source, best), depends
 
 

@@ -123,7 +123,7 @@ def plot_learning_curve(entries: Sequence[Mapping[str, Any]], baselines: Mapping
     for label in labels:
         values = [100 * entry["scores"][label]["EPDMS"] if label in entry["scores"] else float("nan")
                   for entry in entries]
-        ax.plot(steps, values, marker="o", label=f"PIE, diffusion from {label}")
+        ax.plot(steps, values, marker="o", label=f"PIE, 2-step DDIM from t = {label.lstrip('t')}")
     styles = iter(["--", ":", "-.", (0, (5, 1)), (0, (1, 3))])
     for name, value in baselines.items():
         ax.axhline(100 * value, color="grey", linestyle=next(styles, "--"), linewidth=1.0)
@@ -133,7 +133,7 @@ def plot_learning_curve(entries: Sequence[Mapping[str, Any]], baselines: Mapping
     ax.set_ylabel("EPDMS on the test split [%]")
     ax.set_title(title or "PIE learning curve")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

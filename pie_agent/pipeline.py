@@ -25,6 +25,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 import yaml
 
+from navsim_ext.pdm.pdm_closed import PDM_CLOSED_REVISION
 from pie_agent.config import PIEConfig
 from pie_agent.pipeline_steps import StepRunner
 from pie_agent.pipeline_train import (
@@ -300,7 +301,9 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
                        title=f"generate world ({cfg.train_scenes} train + {cfg.test_scenes} test scenes)")
     anchors = runner.run("anchors", {"k": 20}, ["world"], [cfg.work / "anchors.npz", cfg.work / "anchors.png"],
                          lambda resume: cluster_anchors(cfg), title="cluster anchors")
-    caches = runner.run("metric_caches", {}, ["world"], [cfg.work / "metric_cache_v2", cfg.work / "metric_cache_v1"],
+    # keyed on the planner's revision: its plan is every score's EP normaliser, so older caches are rebuilt
+    caches = runner.run("metric_caches", {"pdm_closed_revision": PDM_CLOSED_REVISION}, ["world"],
+                        [cfg.work / "metric_cache_v2", cfg.work / "metric_cache_v1"],
                         lambda resume: build_metric_caches(cfg), title="metric caches (v2, v1) of the test split")
     train_filter = split_filter(cfg.root, "train")
     training: Dict[str, Any] = {}

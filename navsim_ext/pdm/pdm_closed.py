@@ -2,12 +2,13 @@
 
 Paths: the route centerline and copies shifted by ``lateral_offsets`` (left +). Longitudinal policies: IDM with
 target speed ``fraction x speed limit`` (``fallback_target_velocity`` without one). Each (path, policy) proposal
-is unrolled at 0.1 s against a constant-velocity forecast of the current objects plus red lights on the route
-(``PDMGenerator``: leading object = nearest obstacle ahead inside the path's corridor, re-searched every 2nd
-step), simulated with the LQR + bicycle pseudo-simulator, scored with our scorer (EP normalised over all
-proposals, as ``PDMScorer.score_proposals``), and the best one is continued alone to the full trajectory
-horizon. Paths follow ``PDMPath``: poses carry the centerline's own headings (offsets along their normals,
-headings interpolated), so the plan's headings are the route's, not the segment directions.
+is unrolled at 0.1 s against ``PDMObservation``'s forecast of the current objects (constant speed along each
+agent's heading, at 5 Hz) plus red lights on the route (``PDMGenerator``: leading object = nearest obstacle ahead
+inside the path's corridor, re-searched every 2nd step, one leading-agent row shared by a path's proposals),
+simulated with the LQR + bicycle pseudo-simulator, scored with our scorer (EP normalised over all proposals, as
+``PDMScorer.score_proposals``), and the best one is continued alone to the full trajectory horizon. Paths follow
+``PDMPath``: poses carry the centerline's own headings (offsets along their normals, headings interpolated), so
+the plan's headings are the route's, not the segment directions.
 """
 from __future__ import annotations
 
@@ -23,6 +24,11 @@ from navsim_ext.common.se2 import normalize_angle
 from navsim_ext.maps.geometry import arc_length
 from navsim_ext.pdm.states import STATE_SIZE, StateIndex
 from navsim_ext.pdm.vehicle import PACIFICA
+
+
+# Bump when the plan for the same inputs changes: pipelines key their metric-cache step on it and rebuild
+# caches of an older revision (the plan is the EP normaliser of every score on them). 2: official-planner parity.
+PDM_CLOSED_REVISION = 2
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,8 @@ def idm_step(progress: np.ndarray, velocity: np.ndarray, lead_progress: np.ndarr
 
 @dataclass
 class PlannerWorld:
-    """What PDM-Closed sees at t0: forecast obstacle polygons per 0.1 s step (objects first, then red lights)."""
+    """What PDM-Closed sees at t0: obstacle polygons per 0.1 s step (objects first, then red lights; the objects'
+    forecast is PDMObservation's, recomputed every 0.2 s, see ``observation_builder.forecast_tracks``)."""
 
     obstacle_polygons: np.ndarray  # (T, K) shapely polygons
     obstacle_tokens: List[str]
