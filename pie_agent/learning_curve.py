@@ -31,7 +31,10 @@ def epoch_checkpoints(checkpoint_dir: "str | Path") -> List[Dict[str, Any]]:
         match = EPOCH_FILE.match(path.name)
         if not match:
             continue
-        state = torch.load(path, map_location="cpu", mmap=True, weights_only=False)  # our own training's files
+        try:  # our own training's files; the memory map (torch >= 2.1) spares reading the weights
+            state = torch.load(path, map_location="cpu", mmap=True, weights_only=False)
+        except TypeError:  # torch < 2.1 (NAVSIM pins 2.0.1) has no mmap argument
+            state = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(state, Mapping) or "global_step" not in state:
             raise ValueError(f"{path}: not a Lightning checkpoint (no global_step)")
         found.append({"epoch": int(match.group(1)), "step": int(state["global_step"]), "path": str(path)})

@@ -20,7 +20,6 @@ import shapely
 import shapely.ops
 from shapely.geometry import LineString
 
-from navsim_ext.common.se2 import normalize_angle
 from navsim_ext.maps.geometry import arc_length
 from navsim_ext.pdm.states import STATE_SIZE, StateIndex
 from navsim_ext.pdm.vehicle import PACIFICA
@@ -99,7 +98,9 @@ class ProposalPath:
     def interpolate(self, distances: np.ndarray) -> np.ndarray:
         d = np.clip(np.asarray(distances, dtype=np.float64), 1e-5, self.length)
         out = np.stack([np.interp(d, self.progress, self.poses[:, k]) for k in range(3)], axis=-1)
-        out[..., 2] = normalize_angle(out[..., 2])
+        # PDMPath wraps with atan2(sin, cos); numpy's SIMD sin / cos can differ in the last bit with the memory
+        # alignment (seen with NAVSIM's numpy 1.23), which made two builds of one cache differ: wrap exactly instead
+        out[..., 2] = np.mod(out[..., 2] + np.pi, 2.0 * np.pi) - np.pi
         return out
 
     def substring(self, start: float, end: float) -> LineString:
