@@ -167,7 +167,8 @@ def variant_checkpoint(cfg, core: Dict[str, Any], name: str, variant: Dict[str, 
     return str(plain)
 
 
-def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts, final_scores: Dict[str, Any]) -> Dict[str, Any]:
+def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts,
+                   final_scores: Dict[str, Any]) -> Dict[str, Any]:
     """Score every ``every``-th kept epoch checkpoint of the PIE run like the final weights (one row per
     inference start) and join them with the final weights' rows (``final_scores``: pie, pie_t<k>) and the
     validation losses: :mod:`pie_agent.learning_curve`."""
