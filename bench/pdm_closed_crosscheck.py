@@ -33,15 +33,21 @@ sys.path.insert(0, str(REPO))
 EXACT_M = 1e-8  # a scene whose plan is this close everywhere counts as reproduced
 
 
-def plan_errors(cache, raw, source: str, limit: float):
-    """(largest position error [m], largest heading error [rad], chosen proposal) of our plan vs the official."""
-    from navsim_ext.pdm.caching import run_pdm_closed
+def scene_inputs(cache, raw, source: str):
+    """What :func:`run_pdm_closed` needs of one official cache, read once per scene: (fields, tracks at t0)."""
     from navsim_ext.pdm.official_convert import current_tracks
 
-    inputs = {f.name: getattr(cache, f.name) for f in fields(cache) if f.init}
-    result = run_pdm_closed(inputs, current_tracks(raw, source), limit)
-    ours, official = result["trajectory"][:, :3], cache.reference_poses
-    heading = np.abs(np.angle(np.exp(1j * (ours[:, 2] - official[:, 2]))))
+    return {f.name: getattr(cache, f.name) for f in fields(cache) if f.init}, current_tracks(raw, source)
+
+
+def plan_errors(inputs, tracks, official: np.ndarray, limit: float):
+    """(largest position error [m], largest heading error [rad], chosen proposal) of our plan vs the official."""
+    from navsim_ext.common.se2 import normalize_angle
+    from navsim_ext.pdm.caching import run_pdm_closed
+
+    result = run_pdm_closed(inputs, tracks, limit)
+    ours = result["trajectory"][:, :3]
+    heading = np.abs(normalize_angle(ours[:, 2] - official[:, 2]))
     return float(np.abs(ours[:, :2] - official[:, :2]).max()), float(heading.max()), int(result["best"])
 
 
@@ -51,8 +57,16 @@ def search_limit(cache, raw, source: str):
     (limit, errors at it, whether the limit matters)."""
     from scipy.optimize import minimize_scalar
 
+    inputs, tracks = scene_inputs(cache, raw, source)
+    planned: dict = {}  # limit -> plan_errors: the grids, the search and the roundings revisit values
+
+    def errors(limit: float):
+        if limit not in planned:
+            planned[limit] = plan_errors(inputs, tracks, cache.reference_poses, limit)
+        return planned[limit]
+
     def error(limit: float) -> float:
-        return plan_errors(cache, raw, source, float(limit))[0]
+        return errors(float(limit))[0]
 
     coarse = np.arange(1.0, 35.0, 0.25)
     coarse_errors = [error(limit) for limit in coarse]
@@ -67,7 +81,7 @@ def search_limit(cache, raw, source: str):
             # maps give limits to a few decimals; the search lands within xatol of one, not on it
             candidates = [best, float(found.x)] + [round(float(found.x), k) for k in range(2, 7)]
             best = min(candidates, key=error)
-    return best, plan_errors(cache, raw, source, best), depends
+    return best, errors(best), depends
 
 
 def main(argv=None) -> int:

@@ -15,6 +15,7 @@ from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from navsim_ext.common.se2 import normalize_angle
 from navsim_ext.pdm.official_convert import box_corners
 
 TRACKED_OBJECT_TYPES = {"vehicle": 0, "pedestrian": 1, "bicycle": 2, "traffic_cone": 3, "barrier": 4,
@@ -150,7 +151,7 @@ def pdm_forecast_velocity(track: dict) -> np.ndarray:
         return np.zeros(2)
     _, _, _, heading, vx, vy = track["samples"][0]
     speed = float(np.hypot(vx, vy))
-    forward = abs(np.angle(np.exp(1j * (heading - np.arctan2(vy, vx))))) < np.pi / 2
+    forward = abs(normalize_angle(heading - np.arctan2(vy, vx))) < np.pi / 2
     direction = heading if forward else heading + np.pi
     return speed * np.array([np.cos(direction), np.sin(direction)])
 
