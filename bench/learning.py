@@ -8,8 +8,8 @@ caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with
 ``--pie-minutes`` of wall time at a constant lr; caching excluded; torch on every core) with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
-EPDMS and PDMS -> :func:`pie_agent.diagnostics.trajectory_fit` of each PIE checkpoint on training vs validation
-logs (under- or over-fitting, mode selection). Every run also scores PDM-Closed (privileged) as a reference
+EPDMS and PDMS -> :mod:`pie_agent.diagnostics` of each PIE checkpoint on training vs validation logs
+(trajectory fit: under- or over-fitting, mode selection; agent detection: the perception). Every run also scores PDM-Closed (privileged) as a reference
 row and splits each row's gap to the human by scene kind. Prints a table and writes
 ``bench/results/<--result-name>.json``.
 Every step is resumable: rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
@@ -231,13 +231,14 @@ def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
 
 
 def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[str, Any]:
-    """:func:`pie_agent.diagnostics.trajectory_fit` of every trained PIE checkpoint on ``samples`` training-log
-    samples and on the validation logs (both from the feature cache): under- or over-fitting, mode selection."""
+    """:func:`pie_agent.diagnostics.trajectory_fit` and ``agent_detection`` of every trained PIE checkpoint on
+    ``samples`` training-log samples and on the validation logs (both from the feature cache): under- or
+    over-fitting, mode selection, and how well the planner's perception input is learned."""
     from navsim_ext.training.dataset import CacheOnlyDataset
     from navsim_ext.training.log_split import split_log_names
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.agent import PIEAgent
-    from pie_agent.diagnostics import trajectory_fit
+    from pie_agent.diagnostics import agent_detection, trajectory_fit
     from pie_agent.pipeline import TRAINED
     from pie_agent.pipeline_train import VAL_LOG_FRACTION
     from torch.utils.data import DataLoader
@@ -266,13 +267,15 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
         report: Dict[str, Any] = {}
         for name, agent in agents.items():
             agent.initialize()
-            report[name] = {split: trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
+            report[name] = {split: {**trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed),
+                                    "agent_detection": agent_detection(agent.model, DataLoader(data, batch_size=16),
+                                                                       seed=cfg.seed)}
                             for split, data in datasets.items()}
         return report
 
     upstream = ["train_pie"] + (["train_pie_mlp_head"] if "pie_mlp_head" in models else [])
-    return runner.run("fit_diagnosis", {"samples": samples, "models": sorted(models)}, upstream, [], run,
-                      title="trajectory fit on training vs validation logs")
+    return runner.run("fit_diagnosis", {"samples": samples, "models": sorted(models), "agent_detection": True},
+                      upstream, [], run, title="trajectory fit and agent detection on training vs validation logs")
 
 
 def token_scores(cfg, agents) -> Dict[str, Dict[str, Dict[str, float]]]:
@@ -365,7 +368,9 @@ def main(argv=None) -> int:
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     for name, splits in fit.items():
         for split, values in splits.items():
-            print(f"trajectory fit {name:<13} {split:<10} " + "  ".join(f"{k} {v}" for k, v in values.items()))
+            for label, part in (("trajectory fit", values), ("agent detection", values.get("agent_detection", {}))):
+                print(f"{label:<15} {name:<13} {split:<10} " + "  ".join(f"{k} {v}" for k, v in part.items()
+                                                                         if not isinstance(v, dict)))
     print(runner.timing_table())
     result = {
         "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),

@@ -42,3 +42,88 @@ def test_trajectory_fit_is_consistent_and_reproducible(diffusion):
 def test_trajectory_fit_refuses_empty_input():
     with pytest.raises(ValueError, match="no batches"):
         trajectory_fit(PIEModel(PIEConfig.tiny()), [])
+
+
+# ---- agent_detection: the perception the planner conditions on ----
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pie_agent.diagnostics import agent_detection, match_agents  # noqa: E402
+
+
+def test_match_agents_gates_by_radius_and_confidence():
+    pred_xy = np.array([[10.0, 0.0], [10.5, 0.2], [30.0, 5.0], [-5.0, 1.0]])
+    prob = np.array([0.9, 0.8, 0.95, 0.1])  # the last one sits on a target but is not confident
+    gt_xy = np.array([[10.4, 0.0], [-5.0, 1.0], [0.0, 0.0]])
+    valid = np.array([True, True, False])  # the padded row at the origin is no target
+    p, g = match_agents(pred_xy, prob, gt_xy, valid, radius_m=2.0, threshold=0.5)
+    # One target, two nearby confident boxes: the closer one (row 1, 0.22 m) takes it; row 2 is 20 m away.
+    assert p.tolist() == [1] and g.tolist() == [0]
+    assert match_agents(pred_xy, prob, gt_xy, valid, threshold=0.05)[1].tolist() == [0, 1]
+    empty = match_agents(pred_xy, np.zeros(4), gt_xy, valid)
+    assert len(empty[0]) == len(empty[1]) == 0
+
+
+class _FixedPredictions(torch.nn.Module):
+    """Returns the same agent predictions whatever the features: the metric is checked, not a network."""
+
+    def __init__(self, states, logits, velocities):
+        super().__init__()
+        self.out = {"agent_states": states, "agent_labels": logits, "agent_velocities": velocities}
+
+    def forward(self, features):
+        return self.out
+
+
+def test_agent_detection_counts_and_errors_by_hand():
+    # Sample 0: targets at (5, 0) heading 3.1 and (20, 0); predictions (5.6, 0.8) heading -3.1 -> match at 1.0 m with a
+    # wrapped heading error of 2 pi - 6.2; a confident false positive at (-25, 0); a miss at (20, 0).
+    states = torch.zeros(1, 3, 5)
+    states[0, 0, :3] = torch.tensor([5.6, 0.8, -3.1])
+    states[0, 1, :2] = torch.tensor([-25.0, 0.0])
+    logits = torch.tensor([[3.0, 3.0, -3.0]])
+    velocities = torch.tensor([[[4.0, 0.0], [0.0, 0.0], [0.0, 0.0]]])
+    gt_states = torch.zeros(1, 4, 5)
+    gt_states[0, 0, :3] = torch.tensor([5.0, 0.0, 3.1])
+    gt_states[0, 1, :2] = torch.tensor([20.0, 0.0])
+    targets = {"agent_states": gt_states, "agent_labels": torch.tensor([[True, True, False, False]]),
+               "agent_velocities": torch.tensor([[[7.0, 4.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]])}
+    model = _FixedPredictions(states, logits, velocities).train()
+    report = agent_detection(model, [({}, targets)], radius_m=2.0, near_m=16.0)
+    assert model.training
+    assert (report["gt_agents"], report["predicted_agents"], report["matched"]) == (2, 2, 1)
+    assert report["recall"] == 0.5 and report["precision"] == 0.5 and report["recall_within_16m"] == 1.0
+    assert report["centre_error_m"] == pytest.approx(1.0, abs=1e-4)
+    assert report["heading_error_rad"] == pytest.approx(2 * math.pi - 6.2, abs=1e-4)
+    assert report["velocity_error_mps"] == pytest.approx(5.0, abs=1e-4)  # |(4, 0) - (7, 4)|
+    assert report["velocity_error_if_zero_mps"] == pytest.approx(math.hypot(7, 4), abs=1e-4)
+
+
+def test_agent_detection_without_matches_reports_none_and_refuses_empty_input():
+    model = _FixedPredictions(torch.zeros(1, 2, 5), torch.full((1, 2), -5.0), torch.zeros(1, 2, 2))
+    targets = {"agent_states": torch.zeros(1, 2, 5), "agent_labels": torch.zeros(1, 2, dtype=torch.bool),
+               "agent_velocities": torch.zeros(1, 2, 2)}
+    report = agent_detection(model, [({}, targets)])
+    assert report["recall"] is None and report["precision"] is None and report["centre_error_m"] is None
+    with pytest.raises(ValueError, match="no batches"):
+        agent_detection(model, [])
+
+
+def test_agent_detection_runs_on_a_pie_model():
+    config = PIEConfig.tiny()
+    torch.manual_seed(0)
+    model = PIEModel(config)
+    batches = []
+    for features, targets in _batches(config, 1):
+        gt = torch.zeros(3, config.num_bounding_boxes, 5)
+        gt[:, 0, :2] = torch.tensor([8.0, 1.0])
+        targets.update(agent_states=gt, agent_labels=torch.zeros(3, config.num_bounding_boxes, dtype=torch.bool),
+                       agent_velocities=torch.zeros(3, config.num_bounding_boxes, 2))
+        targets["agent_labels"][:, 0] = True
+        batches.append((features, targets))
+    report = agent_detection(model, batches)
+    assert report["samples"] == 3 and report["gt_agents"] == 3
+    assert 0 <= report["matched"] <= 3 and "velocity_error_mps" in report
+    assert report == agent_detection(model, batches)  # seeded diffusion noise, same numbers
