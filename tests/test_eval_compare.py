@@ -37,3 +37,83 @@ def test_bad_inputs():
         paired_score_difference({"x": 1.0}, {"x": 0.0, "y": 1.0})
     with pytest.raises(ValueError, match="confidence"):
         paired_score_difference({"x": 1.0, "y": 0.0}, {"x": 0.0, "y": 1.0}, confidence=95)
+
+
+# ---- per-token CSVs of two runs: read_token_table, compare_score_tables, the CLI ----
+
+import json  # noqa: E402
+
+from navsim_ext.cli import compare_scores  # noqa: E402
+from navsim_ext.evaluation.compare import compare_score_tables, read_token_table  # noqa: E402
+from navsim_ext.evaluation.results import write_csv  # noqa: E402
+
+OFFICIAL_HEADER = ",token,valid,no_at_fault_collisions,ego_progress,two_frame_extended_comfort,score,log_name," \
+                  "frame_type,start_time\n"
+
+
+def _official_csv(path, rows):
+    """A CSV laid out as the official run_pdm_score.py writes it (metadata columns after the scores)."""
+    body = "".join(f"{i},{t},{v},{nc},{ep},{ec},{s},log_{i},0,{1000.5 + i}\n"
+                   for i, (t, v, nc, ep, ec, s) in enumerate(rows))
+    path.write_text(OFFICIAL_HEADER + body + f"{len(rows)},average_all_frames,True,1,1,,0.5,,,\n")
+    return path
+
+
+def test_our_csv_and_the_official_layout_read_alike(tmp_path):
+    rows = [{"token": "t1", "valid": True, "score": 0.5, "no_at_fault_collisions": 1.0, "ego_progress": 0.5},
+            {"token": "t2", "valid": False}]
+    ours = write_csv(str(tmp_path / "run" / "2026.01.01.00.00.00.csv"), rows, "v2")
+    path, table = read_token_table(tmp_path / "run")  # a folder: its newest CSV
+    assert str(path) == ours and set(table) == {"t1"}  # invalid token and summary row skipped
+    assert table["t1"]["score"] == 0.5 and table["t1"]["ego_progress"] == 0.5
+    assert math.isnan(table["t1"]["lane_keeping"])  # empty cell
+    _, official = read_token_table(_official_csv(tmp_path / "o.csv", [("t1", True, 1.0, 0.5, "", 0.5)]))
+    assert set(official["t1"]) == {"no_at_fault_collisions", "ego_progress", "two_frame_extended_comfort", "score"}
+
+
+def test_compare_score_tables_pairs_shared_tokens_per_metric(tmp_path):
+    a = _official_csv(tmp_path / "a.csv", [("x", True, 1, 1.0, 1.0, 1.0), ("y", True, 0, 0.5, "", 0.0),
+                                          ("z", True, 1, 0.8, 0.0, 0.8), ("only_a", True, 1, 1, 1, 1)])
+    b = _official_csv(tmp_path / "b.csv", [("x", True, 1, 0.5, 1.0, 0.5), ("y", True, 1, 0.5, "", 0.5),
+                                          ("z", True, 1, 0.6, 1.0, 0.6), ("w", False, 1, 1, 1, 1)])
+    out = compare_score_tables(a, b, resamples=500)
+    assert (out["shared_tokens"], out["only_a"], out["only_b"]) == (3, 1, 0)
+    assert list(out["metrics"])[0] == "score"
+    score = out["metrics"]["score"]
+    assert score["a"] == 60.0 and score["b"] == round(100 * 1.6 / 3, 2) and score["scenes"] == 3
+    assert score["difference"]["mean_difference"] == round(100 * (0.5 - 0.5 + 0.2) / 3, 2)
+    ec = out["metrics"]["two_frame_extended_comfort"]  # NaN for y in both: compared on x and z
+    assert ec["scenes"] == 2 and ec["difference"]["mean_difference"] == -50.0
+    only = compare_score_tables(a, b, metrics=["ego_progress"], resamples=500)
+    assert list(only["metrics"]) == ["ego_progress"]
+
+
+def test_bad_score_files_name_the_file_and_line(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"missing.csv not found \(a per-token CSV"):
+        read_token_table(tmp_path / "missing.csv")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no per-token CSV"):
+        read_token_table(tmp_path / "empty")
+    twice = _official_csv(tmp_path / "twice.csv", [("x", True, 1, 1, 1, 1), ("x", True, 1, 1, 1, 1)])
+    with pytest.raises(ValueError, match=r"twice.csv line 3: token 'x' is listed twice"):
+        read_token_table(twice)
+    bad = _official_csv(tmp_path / "bad.csv", [("x", True, 1, "fast", 1, 1)])
+    with pytest.raises(ValueError, match=r"bad.csv line 2: column 'ego_progress' = 'fast' is not a number"):
+        read_token_table(bad)
+    with pytest.raises(ValueError, match=r"lacks column\(s\) \['lane_keeping'\]"):
+        read_token_table(twice, metrics=["lane_keeping"])
+    one = _official_csv(tmp_path / "one.csv", [("x", True, 1, 1, 1, 1)])
+    with pytest.raises(ValueError, match="share 1 valid token"):
+        compare_score_tables(one, one)
+
+
+def test_cli_prints_the_table_writes_json_and_fails_cleanly(tmp_path, capsys):
+    a = _official_csv(tmp_path / "a.csv", [("x", True, 1, 1.0, 1.0, 1.0), ("y", True, 0, 0.5, 1.0, 0.0)])
+    b = _official_csv(tmp_path / "b.csv", [("x", True, 1, 0.5, 1.0, 0.5), ("y", True, 1, 0.5, 1.0, 0.5)])
+    out_json = tmp_path / "out" / "cmp.json"
+    assert compare_scores.main([str(a), str(b), "--resamples", "200", "--json", str(out_json)]) == 0
+    printed = capsys.readouterr().out
+    assert "paired on 2 tokens" in printed and "score" in printed.splitlines()[4]
+    assert json.loads(out_json.read_text())["metrics"]["score"]["difference"]["mean_difference"] == 0.0
+    assert compare_scores.main([str(a), str(tmp_path / "nope")]) == 2
+    assert "nope" in capsys.readouterr().err

@@ -56,7 +56,7 @@ def test_bad_inputs_name_the_file(tmp_path):
                                                       ",".join(["maybe"] * len(SCENE_LABELS)) + "\n")
     with pytest.raises(ValueError, match="line 2"):
         read_scene_labels(tmp_path)
-    with pytest.raises(FileNotFoundError, match="no per-token CSV"):
+    with pytest.raises(FileNotFoundError, match="empty not found"):
         read_token_scores(tmp_path / "empty")
     write_scores(tmp_path / "s", [("zzz", True, 1, 1, 1, 1.0)])
     with pytest.raises(ValueError, match="no scene labels"):

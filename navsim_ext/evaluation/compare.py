@@ -4,14 +4,22 @@ EPDMS / PDMS of a split is the mean of per-scene scores, so two agents scored on
 mean of their per-scene differences. Resampling the scenes (with replacement, the same draw for both agents)
 gives a confidence interval of that difference: it says how much of a gap the choice of test scenes alone could
 produce. It does not cover training noise (another seed of the same recipe); that needs more training runs.
+
+:func:`read_token_table` reads a per-token score CSV (ours, ``navsim_ext.evaluation.results.write_csv``, or the
+official ``run_pdm_score.py``'s: the same columns plus ``log_name`` / ``frame_type`` / ``start_time``);
+:func:`compare_score_tables` pairs two of them on every metric they share (CLI: ``navsim_ext.cli.compare_scores``).
 """
 from __future__ import annotations
 
+import csv
 import math
-from typing import Dict, Mapping
+from pathlib import Path
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy import stats
+
+from navsim_ext.evaluation.results import SUMMARY_TOKEN
 
 
 def paired_score_difference(scores_a: Mapping[str, float], scores_b: Mapping[str, float], confidence: float = 0.95,
@@ -39,4 +47,95 @@ def paired_score_difference(scores_a: Mapping[str, float], scores_b: Mapping[str
             "confidence": confidence, "scenes": len(tokens)}
 
 
-__all__ = ["paired_score_difference"]
+# Columns of a per-token CSV that are not scores: pandas' index, the key, and the official scorer's metadata.
+NON_METRIC_COLUMNS = frozenset({"", "Unnamed: 0", "token", "valid", "log_name", "frame_type", "start_time", "weight"})
+SUMMARY_ROW_TOKENS = frozenset(SUMMARY_TOKEN.values())  # the last row of a v2 / v1 CSV: the mean
+
+
+def _csv_in(path: Path) -> Path:
+    """A CSV path as given, or the newest ``*.csv`` of an evaluation folder (names are the run's timestamp)."""
+    if path.is_dir():
+        files = sorted(path.glob("*.csv"))
+        if not files:
+            raise FileNotFoundError(f"token scores: no per-token CSV in {path}")
+        return files[-1]
+    if not path.is_file():
+        raise FileNotFoundError(f"token scores: {path} not found (a per-token CSV or an evaluation folder)")
+    return path
+
+
+def read_token_table(path, metrics: Optional[Sequence[str]] = None) -> Tuple[Path, Dict[str, Dict[str, float]]]:
+    """``(csv_path, {token: {metric: value}})`` of the valid tokens of a per-token score CSV (or the newest one in
+    an evaluation folder); the summary row is skipped, an empty cell reads as NaN.
+
+    ``metrics=None`` takes every score column (all but :data:`NON_METRIC_COLUMNS`); named ``metrics`` must all be
+    columns. A missing file, a CSV without ``token`` / ``valid`` / the metrics, a token listed twice or a cell that
+    is not a number raises an error naming the file (and line)."""
+    csv_path = _csv_in(Path(path))
+    with open(csv_path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        fields = list(reader.fieldnames or [])
+        columns = [c for c in fields if c not in NON_METRIC_COLUMNS] if metrics is None else list(metrics)
+        missing = [name for name in ("token", "valid", *columns) if name not in fields]
+        if missing:
+            raise ValueError(f"token scores: {csv_path} lacks column(s) {missing}")
+        out: Dict[str, Dict[str, float]] = {}
+        for line, row in enumerate(reader, start=2):
+            token = row["token"]
+            if token in SUMMARY_ROW_TOKENS or str(row["valid"]).strip().lower() != "true":
+                continue
+            if token in out:
+                raise ValueError(f"token scores: {csv_path} line {line}: token {token!r} is listed twice")
+            try:
+                out[token] = {c: float(row[c]) if row[c].strip() else math.nan for c in columns}
+            except ValueError:
+                bad = next(c for c in columns if row[c].strip() and not _is_number(row[c]))
+                raise ValueError(f"token scores: {csv_path} line {line}: column {bad!r} = {row[bad]!r} is not a "
+                                 f"number") from None
+    return csv_path, out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def compare_score_tables(path_a, path_b, metrics: Optional[Sequence[str]] = None, confidence: float = 0.95,
+                         resamples: int = 10_000, seed: int = 0) -> Dict[str, Any]:
+    """Per-token CSVs (or evaluation folders) of agents A and B -> per metric the mean of each (in percent) over the
+    tokens both scored, and :func:`paired_score_difference` of A - B.
+
+    ``metrics=None`` compares every score column the two files share in A's column order, ``score`` (EPDMS or
+    PDMS) first. A metric that is NaN for some tokens (e.g. EC outside two-frame pairs) is compared on the tokens
+    where both are finite; one finite in fewer than two shared tokens is reported with ``"difference": None``."""
+    csv_a, table_a = read_token_table(path_a, metrics)
+    csv_b, table_b = read_token_table(path_b, metrics)
+    shared = sorted(set(table_a) & set(table_b))
+    if len(shared) < 2:
+        raise ValueError(f"compare: {csv_a} and {csv_b} share {len(shared)} valid token(s), need at least 2")
+    if metrics is None:
+        in_b = set(next(iter(table_b.values())))
+        metrics = [m for m in next(iter(table_a.values())) if m in in_b]  # A's column order (NAVSIM's)
+        metrics.sort(key=lambda m: m != "score")  # stable: score first, the rest as in the file
+    rows: Dict[str, Any] = {}
+    for metric in metrics:
+        a = {t: table_a[t][metric] for t in shared}
+        b = {t: table_b[t][metric] for t in shared}
+        both = [t for t in shared if math.isfinite(a[t]) and math.isfinite(b[t])]
+        entry: Dict[str, Any] = {"scenes": len(both),
+                                 "a": round(100.0 * float(np.mean([a[t] for t in both])), 2) if both else None,
+                                 "b": round(100.0 * float(np.mean([b[t] for t in both])), 2) if both else None,
+                                 "difference": None}
+        if len(both) >= 2:
+            entry["difference"] = paired_score_difference(a, b, confidence, resamples, seed)
+        rows[metric] = entry
+    return {"a": str(csv_a), "b": str(csv_b), "tokens_a": len(table_a), "tokens_b": len(table_b),
+            "shared_tokens": len(shared), "only_a": len(set(table_a) - set(table_b)),
+            "only_b": len(set(table_b) - set(table_a)), "confidence": confidence, "metrics": rows}
+
+
+__all__ = ["paired_score_difference", "read_token_table", "compare_score_tables", "NON_METRIC_COLUMNS",
+           "SUMMARY_ROW_TOKENS"]

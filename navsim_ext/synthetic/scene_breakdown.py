@@ -16,13 +16,12 @@ import math
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
-from navsim_ext.evaluation.results import SUMMARY_TOKEN
+from navsim_ext.evaluation.compare import read_token_table
 
 SCENE_LABELS = ("lead_brakes", "red_light_ahead", "blocked_lane", "crossing_pedestrian", "turn_left", "turn_right",
                 "ego_stops")
 KIND_COLUMNS = ("site", "ego_maneuver")  # categorical columns of scenes.csv; an empty value reads as "none"
 METRICS = ("score", "no_at_fault_collisions", "drivable_area_compliance", "history_comfort")
-SUMMARY_ROWS = set(SUMMARY_TOKEN.values())  # the CSV's last row is the average, not a token
 _BOOLEANS = {"true": True, "false": False, "1": True, "0": False}
 
 
@@ -62,22 +61,9 @@ def read_scene_kinds(world_root: Path, columns: Sequence[str] = KIND_COLUMNS) ->
 
 def read_token_scores(score_dir: Path, metrics: Sequence[str] = METRICS) -> Dict[str, Dict[str, float]]:
     """``{token: {metric: value}}`` of the valid tokens in the newest per-token CSV of an evaluation folder
-    (NaN where a metric does not apply; the summary row is skipped)."""
-    files = sorted(Path(score_dir).glob("*.csv"))
-    if not files:
-        raise FileNotFoundError(f"token scores: no per-token CSV in {score_dir}")
-    path = files[-1]  # names are the run's timestamp: the newest is the last
-    with open(path, newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [name for name in ("token", "valid", *metrics) if name not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f"token scores: {path} lacks column(s) {missing}")
-        out: Dict[str, Dict[str, float]] = {}
-        for row in reader:
-            if row["token"] in SUMMARY_ROWS or row["valid"].strip().lower() != "true":
-                continue
-            out[row["token"]] = {m: float(row[m]) if row[m].strip() else math.nan for m in metrics}
-    return out
+    (NaN where a metric does not apply; the summary row is skipped): :func:`navsim_ext.evaluation.compare.
+    read_token_table` with these ``metrics``."""
+    return read_token_table(score_dir, metrics)[1]
 
 
 def _mean_percent(values: Sequence[float]) -> float:
