@@ -9,9 +9,9 @@ caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
 EPDMS and PDMS -> :mod:`pie_agent.diagnostics` of each PIE checkpoint on training vs validation logs
-(trajectory fit: under- or over-fitting, mode selection; agent detection: the perception). Every run also scores PDM-Closed (privileged) as a reference
-row and splits each row's gap to the human by scene kind. Prints a table and writes
-``bench/results/<--result-name>.json``.
+(trajectory fit: under- or over-fitting, mode selection; agent detection: the perception). Every run also
+scores PDM-Closed (privileged) as a reference row and splits each row's gap to the human by scene kind.
+Prints a table and writes ``bench/results/<--result-name>.json``.
 Every step is resumable: rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
 
     python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \

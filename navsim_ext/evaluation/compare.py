@@ -87,9 +87,9 @@ def read_token_table(path, metrics: Optional[Sequence[str]] = None) -> Tuple[Pat
             if token in out:
                 raise ValueError(f"token scores: {csv_path} line {line}: token {token!r} is listed twice")
             try:
-                out[token] = {c: float(row[c]) if row[c].strip() else math.nan for c in columns}
+                out[token] = {c: float(row[c]) if (row[c] or "").strip() else math.nan for c in columns}
             except ValueError:
-                bad = next(c for c in columns if row[c].strip() and not _is_number(row[c]))
+                bad = next(c for c in columns if (row[c] or "").strip() and not _is_number(row[c]))
                 raise ValueError(f"token scores: {csv_path} line {line}: column {bad!r} = {row[bad]!r} is not a "
                                  f"number") from None
     return csv_path, out
