@@ -18,16 +18,29 @@ and the velocity head's error next to what predicting zero velocity would cost.
 """
 from __future__ import annotations
 
-import math
-from typing import Dict, Iterable, Optional, Tuple
+from contextlib import contextmanager
+from typing import Dict, Iterable, Iterator, Optional, Tuple
 
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from navsim_ext.common.se2 import normalize_angle
 from pie_agent.loss import nearest_anchor
 
 Batch = Tuple[Dict[str, torch.Tensor], Dict[str, torch.Tensor]]
+
+
+@contextmanager
+def _seeded_eval(model: torch.nn.Module, seed: int) -> Iterator[None]:
+    """Eval mode and a seeded diffusion noise for the block; the model's train/eval mode is restored after it."""
+    was_training = model.training
+    model.eval()
+    torch.manual_seed(seed)
+    try:
+        yield
+    finally:
+        model.train(was_training)
 
 
 @torch.no_grad()
@@ -39,12 +52,9 @@ def trajectory_fit(model: torch.nn.Module, batches: Iterable[Batch], seed: int =
     radians, as the loss). The diffusion noise is seeded, so a rerun gives the same numbers. Returns floats and
     ``samples``; raises ValueError when ``batches`` is empty.
     """
-    was_training = model.training
-    model.eval()
-    torch.manual_seed(seed)
     sums: Dict[str, float] = {}
     count = 0
-    try:
+    with _seeded_eval(model, seed):
         for features, targets in batches:
             gt = targets["trajectory"].float()
             pred = model(features)
@@ -62,8 +72,6 @@ def trajectory_fit(model: torch.nn.Module, batches: Iterable[Batch], seed: int =
             count += len(gt)
             if max_samples is not None and count >= max_samples:
                 break
-    finally:
-        model.train(was_training)
     if count == 0:
         raise ValueError("trajectory_fit: no batches (empty dataset?)")
     return {"samples": count, **{key: round(value / count, 4) for key, value in sums.items()}}
@@ -99,13 +107,10 @@ def agent_detection(model: torch.nn.Module, batches: Iterable[Batch], radius_m: 
     and, when the model predicts velocities, ``velocity_error_mps`` (mean |v_pred - v_gt|) beside
     ``velocity_error_if_zero_mps`` (mean |v_gt|) of the same matches. A ratio without a denominator is None.
     """
-    was_training = model.training
-    model.eval()
-    torch.manual_seed(seed)
     totals = dict(gt=0, predicted=0, matched=0, near=0, near_matched=0)
     errors: Dict[str, float] = dict(centre=0.0, heading=0.0, velocity=0.0, velocity_zero=0.0)
     samples, with_velocity = 0, False
-    try:
+    with _seeded_eval(model, seed):
         for features, targets in batches:
             pred = model(features)
             pred_states = pred["agent_states"].float().cpu().numpy()
@@ -113,6 +118,9 @@ def agent_detection(model: torch.nn.Module, batches: Iterable[Batch], radius_m: 
             gt_states = targets["agent_states"].float().cpu().numpy()
             gt_valid = targets["agent_labels"].bool().cpu().numpy()
             with_velocity = "agent_velocities" in pred and "agent_velocities" in targets
+            if with_velocity:  # converted once per batch, indexed per sample below
+                pred_vel = pred["agent_velocities"].float().cpu().numpy()
+                gt_vel = targets["agent_velocities"].float().cpu().numpy()
             for b in range(len(gt_states)):
                 p_rows, g_rows = match_agents(pred_states[b], pred_prob[b], gt_states[b], gt_valid[b], radius_m,
                                               threshold)
@@ -124,17 +132,14 @@ def agent_detection(model: torch.nn.Module, batches: Iterable[Batch], radius_m: 
                 totals["near_matched"] += int(near[g_rows].sum())
                 p, g = pred_states[b, p_rows], gt_states[b, g_rows]
                 errors["centre"] += float(np.linalg.norm(p[:, :2] - g[:, :2], axis=-1).sum())
-                errors["heading"] += float(np.abs(np.mod(p[:, 2] - g[:, 2] + math.pi, 2 * math.pi) - math.pi).sum())
+                errors["heading"] += float(np.abs(normalize_angle(p[:, 2] - g[:, 2])).sum())
                 if with_velocity:
-                    v_pred = pred["agent_velocities"][b].float().cpu().numpy()[p_rows]
-                    v_gt = targets["agent_velocities"][b].float().cpu().numpy()[g_rows]
+                    v_pred, v_gt = pred_vel[b, p_rows], gt_vel[b, g_rows]
                     errors["velocity"] += float(np.linalg.norm(v_pred - v_gt, axis=-1).sum())
                     errors["velocity_zero"] += float(np.linalg.norm(v_gt, axis=-1).sum())
             samples += len(gt_states)
             if max_samples is not None and samples >= max_samples:
                 break
-    finally:
-        model.train(was_training)
     if samples == 0:
         raise ValueError("agent_detection: no batches (empty dataset?)")
 
