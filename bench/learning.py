@@ -8,11 +8,10 @@ caches -> train the ego-status MLP and PIE (``--pie-steps`` optimiser steps with
 ``--pie-minutes`` of wall time at a constant lr; caching excluded; torch on every core) with
 ``navsim_ext.cli.run_training`` -> one pass over the test scenes writing every agent's trajectories (constant
 velocity, ego MLP, PIE, human log replay) and the A-Head's predictions -> score each trajectories file with
-EPDMS and PDMS -> :mod:`pie_agent.diagnostics` of each PIE checkpoint on training vs validation logs
-(trajectory fit: under- or over-fitting, mode selection; agent detection: the perception). Every run also
-scores PDM-Closed (privileged) as a reference row and splits each row's gap to the human by scene kind.
-Prints a table and writes ``bench/results/<--result-name>.json``.
-Every step is resumable: rerunning with the same ``--out`` reuses finished steps (``--fresh`` starts over).
+EPDMS and PDMS -> :mod:`pie_agent.diagnostics` of each PIE checkpoint on training vs validation logs and per
+site (trajectory fit; agent detection and BEV segmentation: the perception). PDM-Closed (privileged) is scored
+as a reference row; each row's gap to the human is split by scene kind. Prints a table and writes
+``bench/results/<--result-name>.json``. Rerunning with the same ``--out`` reuses finished steps (``--fresh``: not).
 
     python bench/learning.py --out /data/learning --train-scenes 2000 --test-scenes 300 --pie-steps 4000 \
         --pie-warmup-steps 150 --pie-lr 7e-4 --pie-gradient-clip 100 --inference-starts 0,4 --mlp-head-ablation
@@ -37,6 +36,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
 RESULTS = Path(__file__).resolve().parent / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from learning_report import (curve_report, paired_differences, scene_breakdown, selection_differences, table,  # noqa: E402
+                             token_scores)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -81,24 +83,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--inference-starts", default="",
                    help="comma-separated diffusion start timesteps (e.g. 0,4): extra PIE rows from the same checkpoint "
                         "with PIEConfig.inference_start_timestep changed (the paper starts at 8)")
+    p.add_argument("--drivable-check", action="store_true",
+                   help="also score the same checkpoint with PIEConfig.drivable_check (not in the paper: pick among "
+                        "the candidates the BEV head keeps on the drivable area): rows pie_drivable, pie_t<k>_drivable")
+    p.add_argument("--candidate-oracle", action="store_true",
+                   help="score every one of PIE's K candidates per test scene (paper inference and each "
+                        "--inference-starts value): EPDMS of a perfect selector vs the head's pick, and of a "
+                        "re-ranker learned on scored candidates of --scorer-scenes training scenes")
+    p.add_argument("--scorer-scenes", type=int, default=1000, help="training scenes of --candidate-oracle's re-ranker")
     p.add_argument("--mlp-head-ablation", action="store_true",
                    help="also train and score PIE with the Transfuser MLP head instead of the diffusion head "
                         "(same preset, budget and cache)")
     p.add_argument("--result-name", default="learning")
     return p.parse_args(argv)
-
-
-def table(scores: Dict[str, Any]) -> str:
-    """EPDMS and PDMS blocks: one row per agent, the aggregate then every sub-score, in percent."""
-    lines = []
-    for metric in ("EPDMS", "PDMS"):
-        keys = list(next(iter(scores.values()))[metric]["subscores"])
-        lines.append(f"{metric:<18}" + "".join(f"{k[:10]:>11}" for k in ["score"] + keys))
-        for name, values in scores.items():
-            row = [values[metric]["score"]] + [values[metric]["subscores"][k] for k in keys]
-            lines.append(f"{name:<18}" + "".join(f"{100 * float(v):>11.2f}" if v is not None and v == v else f"{'-':>11}"
-                                                   for v in row))
-    return "\n".join(lines)
 
 
 def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], runner, step: str,
@@ -199,17 +196,29 @@ def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts,
     return {"every": every, "kept_checkpoints": len(kept), "points": entries, "scores": scores}
 
 
-def curve_report(cfg, curve: Dict[str, Any], baselines: Dict[str, Any], tokens) -> str:
-    """Paired differences to the final weights (``tokens``: per-token scores of every row, :func:`token_scores`),
-    the PNG (baselines as lines) and the text table of ``curve``."""
-    from pie_agent.learning_curve import add_differences_to_final, curve_table, plot_learning_curve
+def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes: int) -> Dict[str, Any]:
+    """:mod:`pie_agent.pipeline_selection` for the PIE checkpoint with the paper's inference and each start: every
+    candidate of every test scene scored, the head's pick against a perfect selector and a learned re-ranker."""
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.config import PIEConfig
+    from pie_agent.pipeline_selection import candidate_selection_step
 
-    add_differences_to_final(curve["points"], {row: {token: values["score"] for token, values in per_token.items()}
-                                               for row, per_token in tokens.items()}, seed=cfg.seed)
-    shown = [n for n in ("ego_status_mlp", "constant_velocity", "pdm_closed", "human") if n in baselines]
-    curve["png"] = plot_learning_curve(curve["points"], {n: baselines[n]["EPDMS"]["score"] for n in shown},
-                                       str(cfg.work / "learning_curve.png"))
-    return f"learning curve (PNG {curve['png']}):\n{curve_table(curve['points'])}"
+    inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
+
+    def run(resume: bool) -> Dict[str, Any]:
+        agents = {}
+        for label, start in inferences.items():
+            agents[label] = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"],
+                                             "inference_start_timestep": start},
+                                     checkpoint_path=core["training"]["pie"]["checkpoint"])
+            agents[label].initialize()
+        return candidate_selection_step(cfg, agents, scorer_scenes, resume)
+
+    owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in ("", "_train")]
+    settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
+    return runner.run("candidate_selection", settings, ["train_pie", "metric_caches"], owned, run,
+                      title="every PIE candidate scored: head, rules, learned re-ranker, perfect selector")
 
 
 def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
@@ -231,14 +240,15 @@ def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
 
 
 def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[str, Any]:
-    """:func:`pie_agent.diagnostics.trajectory_fit` and ``agent_detection`` of every trained PIE checkpoint on
-    ``samples`` training-log samples and on the validation logs (both from the feature cache): under- or
-    over-fitting, mode selection, and how well the planner's perception input is learned."""
+    """:func:`pie_agent.diagnostics.diagnose` (trajectory fit, agent detection, BEV segmentation) of every trained
+    PIE checkpoint on ``samples`` training-log samples, on the validation logs and on those per site (all from the
+    feature cache): under- or over-fitting, mode selection, and how well the perception the planner uses is learned."""
+    from navsim_ext.synthetic.scene_breakdown import read_log_kinds
     from navsim_ext.training.dataset import CacheOnlyDataset
     from navsim_ext.training.log_split import split_log_names
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.agent import PIEAgent
-    from pie_agent.diagnostics import agent_detection, trajectory_fit
+    from pie_agent.diagnostics import diagnose
     from pie_agent.pipeline import TRAINED
     from pie_agent.pipeline_train import VAL_LOG_FRACTION
     from torch.utils.data import DataLoader
@@ -261,50 +271,22 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
         train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
                                                val_fraction=VAL_LOG_FRACTION)  # the split training used
         every = max(1, len(train_logs) // samples)
+        kinds = read_log_kinds(cfg.root, "site")
+        site = {log: kinds.get(log, "none") for log in val_logs}  # the kind of road each validation log drives on
+        splits = [("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs)]
+        splits += [(f"val_logs site={k}", [g for g in val_logs if site[g] == k]) for k in sorted(set(site.values()))]
         datasets = {split: CacheOnlyDataset(cache, *builders, show_progress=False, log_names=logs)
-                    for split, logs in (("train_logs", train_logs[::every][:samples]), ("val_logs", val_logs))
-                    if logs}  # a one-log world has no validation split
+                    for split, logs in splits if logs}  # a one-log world has no validation split
         report: Dict[str, Any] = {}
         for name, agent in agents.items():
             agent.initialize()
-            report[name] = {split: {**trajectory_fit(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed),
-                                    "agent_detection": agent_detection(agent.model, DataLoader(data, batch_size=16),
-                                                                       seed=cfg.seed)}
+            report[name] = {split: diagnose(agent.model, DataLoader(data, batch_size=16), seed=cfg.seed)
                             for split, data in datasets.items()}
         return report
 
     upstream = ["train_pie"] + (["train_pie_mlp_head"] if "pie_mlp_head" in models else [])
-    return runner.run("fit_diagnosis", {"samples": samples, "models": sorted(models), "agent_detection": True},
-                      upstream, [], run, title="trajectory fit and agent detection on training vs validation logs")
-
-
-def token_scores(cfg, agents) -> Dict[str, Dict[str, Dict[str, float]]]:
-    """``{agent: {token: {metric: value}}}`` of every row's v2 (EPDMS) per-token CSV, read once for both uses below."""
-    from navsim_ext.synthetic.scene_breakdown import read_token_scores
-
-    return {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
-
-
-def scene_breakdown(cfg, scores):
-    """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split, and per scene
-    kind (site, ego manoeuvre) with the points of each agent's EPDMS gap to the human that each kind accounts for."""
-    from navsim_ext.synthetic.scene_breakdown import read_scene_kinds, read_scene_labels, scores_by_label
-
-    return (scores_by_label(read_scene_labels(cfg.root), scores),
-            scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
-
-
-def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
-    """EPDMS of every PIE row minus each baseline (and the EMA row minus its raw weights), per test scene, with a
-    95 % paired-bootstrap interval in points: how much of a gap the choice of the test scenes alone could make
-    (the noise of training - another seed of the same recipe - is not included)."""
-    from navsim_ext.evaluation.compare import paired_score_difference
-
-    epdms = {name: {token: values["score"] for token, values in per_token.items()} for name, per_token in scores.items()}
-    pairs = [(row, base) for row in epdms if row.startswith("pie") for base in baselines if base in epdms]
-    if "pie_raw" in epdms:
-        pairs.append(("pie", "pie_raw"))
-    return {f"{row} - {base}": paired_score_difference(epdms[row], epdms[base], seed=seed) for row, base in pairs}
+    return runner.run("fit_diagnosis", {"samples": samples, "models": sorted(models), "perception": "by_site"},
+                      upstream, [], run, title="trajectory fit and perception on training vs validation logs")
 
 
 def main(argv=None) -> int:
@@ -315,6 +297,7 @@ def main(argv=None) -> int:
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
     from navsim_ext.synthetic.scene_breakdown import label_table
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
+    from pie_agent.config import PIEConfig
 
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
@@ -333,7 +316,8 @@ def main(argv=None) -> int:
     curve_every = args.learning_curve_every
     if curve_every < 0:
         raise ValueError(f"--learning-curve-every must be >= 0, got {curve_every}")
-    extra_steps = (1 + (1 if starts else 0) + ema + 2 * args.mlp_head_ablation + (curve_every > 0)
+    extra_steps = (1 + (1 if starts else 0) + ema + args.drivable_check + 2 * args.candidate_oracle
+                   + 2 * args.mlp_head_ablation + (curve_every > 0)
                    + 1)  # PDM-Closed ... fit diagnosis
     runner = StepRunner(out, total_steps=CORE_STEPS + extra_steps)
     core = run_core(cfg, runner)
@@ -344,6 +328,19 @@ def main(argv=None) -> int:
     if starts:
         ablation.update(pie_rows(cfg, core, {f"pie_t{k}": {"inference_start_timestep": k} for k in starts}, runner,
                                  "inference_ablation"))
+    if args.drivable_check:  # the same weights and inference starts, candidates checked on the predicted BEV
+        rows = {"pie": {}, **{f"pie_t{k}": {"inference_start_timestep": k} for k in starts}}
+        checked = {f"{name}_drivable": {**v, "drivable_check": True} for name, v in rows.items()}
+        ablation.update(pie_rows(cfg, core, checked, runner, "drivable_check_rows"))
+    selection = candidate_selection(cfg, core, runner, starts, args.scorer_scenes) if args.candidate_oracle else None
+    if selection:
+        selection_differences(cfg, selection)
+        paper = f"t{PIEConfig().inference_start_timestep}"  # its row is "pie", the others "pie_t<k>"
+        reranked = {f"pie{'' if label == paper else '_' + label}_reranked":
+                    {"inference_start_timestep": int(label[1:]),
+                     "candidate_scorer_path": report["learned_on_training_scenes"]["path"]}
+                    for label, report in selection.items()}
+        ablation.update(pie_rows(cfg, core, reranked, runner, "reranked_rows", upstream="candidate_selection"))
     if args.mlp_head_ablation:
         mlp = train_mlp_head(cfg, core, runner)
         core["training"]["pie_mlp_head"] = mlp
@@ -365,10 +362,14 @@ def main(argv=None) -> int:
     if curve:
         print(curve_report(cfg, curve, {**core["scores"], **reference},
                            {**scores, **token_scores(cfg, curve["scores"])}))
+    for label, report in (selection or {}).items():
+        print(f"candidate selection ({label}, EPDMS %): " + "  ".join(f"{k} {v}" for k, v in report.items()
+                                                                       if not isinstance(v, dict)))
     print(f"A-Head accuracy on the test commands: {core['test']['action_head']['accuracy']}")
     for name, splits in fit.items():
         for split, values in splits.items():
-            for label, part in (("trajectory fit", values), ("agent detection", values.get("agent_detection", {}))):
+            for label, part in (("trajectory fit", values), ("agent detection", values["agent_detection"]),
+                                ("BEV IoU", {k: values["bev_segmentation"][k] for k in ("drivable_iou", "mean_iou")})):
                 print(f"{label:<15} {name:<13} {split:<10} " + "  ".join(f"{k} {v}" for k, v in part.items()
                                                                          if not isinstance(v, dict)))
     print(runner.timing_table())
@@ -383,7 +384,7 @@ def main(argv=None) -> int:
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,
         "by_scene_kind": by_kind, "paired_differences": differences,
-        "trajectory_fit": fit, "learning_curve": curve, "steps": runner.timings,
+        "trajectory_fit": fit, "learning_curve": curve, "candidate_selection": selection, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),
         "this_invocation_s": round(time.perf_counter() - started, 1),

@@ -94,6 +94,10 @@ class PIEConfig:
     inference_start_timestep: int = 8
     inference_steps: int = 2
     inference_step_ratio: int = 10  # denoising timesteps (steps-1)*ratio ... 0  -> [10, 0]
+    # not in the paper: at inference, pick among the candidates the BEV head keeps on the drivable area
+    drivable_check: bool = False  # pie_agent.model.drivable_check
+    drivable_check_threshold: float = 0.5  # a footprint point is off when P(road|centre line|vehicle) < this
+    candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
 
     # ---- loss weights ----
     trajectory_weight: float = 12.0  # diffusion: x sum over layers of (cls_w*focal + reg_w*L1); MLP head: x L1
@@ -146,6 +150,15 @@ class PIEConfig:
                 bad(name, "must be >= 1")
         if not 0 < self.train_max_timestep <= self.num_train_timesteps:
             bad("train_max_timestep", "must be in (0, num_train_timesteps]")
+        if self.drivable_check and not self.diffusion_head:
+            bad("drivable_check", "needs the diffusion head's candidates (diffusion_head=True)")
+        if self.candidate_scorer_path is not None:
+            if not isinstance(self.candidate_scorer_path, str):
+                bad("candidate_scorer_path", "must be a path string or None")
+            if not self.diffusion_head or self.drivable_check:
+                bad("candidate_scorer_path", "needs the diffusion head's candidates and excludes drivable_check")
+        if not 0.0 < self.drivable_check_threshold < 1.0:
+            bad("drivable_check_threshold", "must be a probability in (0, 1)")
         top = (self.inference_steps - 1) * self.inference_step_ratio
         if not 0 <= self.inference_start_timestep < self.num_train_timesteps or top >= self.num_train_timesteps:
             bad("inference_start_timestep", "timesteps must lie inside the schedule")

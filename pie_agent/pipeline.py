@@ -161,7 +161,8 @@ def test_split(cfg: PipelineConfig):
                       scene_filter=split_filter(cfg.root, "test"))
 
 
-def _pool(cfg: PipelineConfig, tokens: int) -> str:
+def scoring_pool(cfg: PipelineConfig, tokens: int) -> str:
+    """Worker kind for scoring ``tokens`` scenes: a process pool unless one worker is asked for or the split is small."""
     return "sequential" if cfg.workers <= 1 or tokens < SMALL_SPLIT_TOKENS else "process"
 
 
@@ -170,7 +171,7 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     from navsim_ext.pdm.caching import cache_split
 
     split = test_split(cfg)
-    worker = _pool(cfg, cfg.test_scenes)
+    worker = scoring_pool(cfg, cfg.test_scenes)
     out = {}
     for version in ("v2", "v1"):
         path = cfg.work / f"metric_cache_{version}"
@@ -273,7 +274,7 @@ def score_files(cfg: PipelineConfig, files: Dict[str, str], resume: bool) -> Dic
     from navsim_ext.evaluation import PDMBackend, TrajectoryFileSource, run_evaluation
 
     split = test_split(cfg)
-    worker = _pool(cfg, cfg.test_scenes)
+    worker = scoring_pool(cfg, cfg.test_scenes)
     scores: Dict[str, Any] = {name: {} for name in files}
     for version in ("v2", "v1"):
         for name, path in files.items():

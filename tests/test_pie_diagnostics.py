@@ -127,3 +127,58 @@ def test_agent_detection_runs_on_a_pie_model():
     assert report["samples"] == 3 and report["gt_agents"] == 3
     assert 0 <= report["matched"] <= 3 and "velocity_error_mps" in report
     assert report == agent_detection(model, batches)  # seeded diffusion noise, same numbers
+
+
+# ---- bev_segmentation: does the trunk see the road? ----
+
+from pie_agent.bev_semantic import BEV_CLASS_NAMES, CENTERLINE, ROAD, VEHICLE  # noqa: E402
+from pie_agent.diagnostics import bev_segmentation, diagnose  # noqa: E402
+
+
+class _FixedBEV(torch.nn.Module):
+    def __init__(self, chosen: torch.Tensor):
+        super().__init__()
+        self.logits = torch.nn.functional.one_hot(chosen, len(BEV_CLASS_NAMES)).permute(0, 3, 1, 2).float()
+
+    def forward(self, features):
+        return {"bev_semantic_map": self.logits}
+
+
+def test_bev_segmentation_iou_by_hand():
+    # One 2x4 frame. Target: road road centre background / vehicle background background background.
+    # Prediction: road centre centre background / background background background vehicle.
+    target = torch.tensor([[[ROAD, ROAD, CENTERLINE, 0], [VEHICLE, 0, 0, 0]]])
+    chosen = torch.tensor([[[ROAD, CENTERLINE, CENTERLINE, 0], [0, 0, 0, VEHICLE]]])
+    report = bev_segmentation(_FixedBEV(chosen), [({}, {"bev_semantic_map": target})])
+    iou = report["iou"]
+    assert iou["road"] == 0.5  # 1 shared / (2 target + 1 predicted - 1)
+    assert iou["centerline"] == 0.5  # 1 / (1 + 2 - 1)
+    assert iou["vehicle"] == 0.0  # 0 / (1 + 1 - 0)
+    assert iou["background"] == 0.6  # 3 / (5 + 4 - 3)
+    assert iou["walkway"] is None and iou["pedestrian"] is None  # absent from both: no number
+    assert report["drivable_iou"] == 1.0  # road and centre line together: the same three pixels
+    assert report["pixel_accuracy"] == pytest.approx(5 / 8, abs=1e-4)
+    assert report["mean_iou"] == pytest.approx((0.5 + 0.5 + 0.0) / 3, abs=1e-4)
+    with pytest.raises(ValueError, match="does not fit"):
+        bev_segmentation(_FixedBEV(chosen), [({}, {"bev_semantic_map": target[:, :, :3]})])
+
+
+def test_diagnose_is_the_three_diagnostics_in_one_pass():
+    config = PIEConfig.tiny()
+    torch.manual_seed(0)
+    model = PIEModel(config)
+    batches = []
+    for features, targets in _batches(config, 2):
+        targets.update(agent_states=torch.zeros(3, config.num_bounding_boxes, 5),
+                       agent_labels=torch.zeros(3, config.num_bounding_boxes, dtype=torch.bool),
+                       agent_velocities=torch.zeros(3, config.num_bounding_boxes, 2),
+                       bev_semantic_map=torch.randint(0, config.num_bev_classes, (3, *config.bev_semantic_frame)))
+        targets["agent_states"][:, 0, :2] = torch.tensor([6.0, -1.0])
+        targets["agent_labels"][:, 0] = True
+        batches.append((features, targets))
+    report = diagnose(model, batches)
+    fit = {k: v for k, v in report.items() if k not in ("agent_detection", "bev_segmentation")}
+    assert fit == trajectory_fit(model, batches)
+    assert report["agent_detection"] == agent_detection(model, batches)
+    assert report["bev_segmentation"] == bev_segmentation(model, batches)
+    assert report["bev_segmentation"]["samples"] == 6

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from navsim_ext.synthetic.scene_breakdown import (SCENE_LABELS, label_table, read_scene_kinds, read_scene_labels,
-                                                  read_token_scores, scores_by_label)
+from navsim_ext.synthetic.scene_breakdown import (SCENE_LABELS, label_table, read_log_kinds, read_scene_kinds,
+                                                  read_scene_labels, read_token_scores, scores_by_label)
 
 HEADER = ",token,valid,no_at_fault_collisions,drivable_area_compliance,history_comfort,score\n"
 
@@ -86,3 +86,17 @@ def test_categorical_kinds_and_the_gap_each_group_accounts_for(tmp_path):
         scores_by_label(kinds, scores, reference="expert")
     with pytest.raises(ValueError, match="lacks column"):
         read_scene_kinds(tmp_path / "world", columns=("site", "weather"))
+
+
+def test_log_kinds_group_logs_and_refuse_a_log_that_disagrees(tmp_path):
+    (tmp_path / "metadata").mkdir()
+    csv_path = tmp_path / "metadata" / "scenes.csv"
+    csv_path.write_text("token,log_name,site,ego_maneuver\na,log1,curve,\nb,log1,curve,nudge\nc,log2,,\n")
+    assert read_log_kinds(tmp_path) == {"log1": "curve", "log2": "none"}
+    with pytest.raises(ValueError, match="log log1 has ego_maneuver 'nudge' and 'none'"):
+        read_log_kinds(tmp_path, "ego_maneuver")  # its two scenes disagree
+    csv_path.write_text("token,log_name,site\na,log1,curve\nb,log1,straight\n")
+    with pytest.raises(ValueError, match="line 3: log log1 has site 'straight' and 'curve'"):
+        read_log_kinds(tmp_path)
+    with pytest.raises(ValueError, match="lacks column"):
+        read_log_kinds(tmp_path, "weather")

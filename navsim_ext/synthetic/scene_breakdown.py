@@ -59,6 +59,19 @@ def read_scene_kinds(world_root: Path, columns: Sequence[str] = KIND_COLUMNS) ->
     return {token: {name: name in own for name in names} for token, own in values.items()}
 
 
+def read_log_kinds(world_root: Path, column: str = "site") -> Dict[str, str]:
+    """``{log_name: value}`` of one categorical column of ``<world_root>/metadata/scenes.csv`` (empty -> "none"),
+    for grouping per-log caches such as training samples; a log whose scenes disagree is an error."""
+    path, rows = _scene_rows(world_root, ("log_name", column), "kinds")
+    out: Dict[str, str] = {}
+    for line, row in rows:
+        value = row[column].strip() or "none"
+        if out.setdefault(row["log_name"], value) != value:
+            raise ValueError(f"scene kinds: {path} line {line}: log {row['log_name']} has {column} {value!r} "
+                             f"and {out[row['log_name']]!r}")
+    return out
+
+
 def read_token_scores(score_dir: Path, metrics: Sequence[str] = METRICS) -> Dict[str, Dict[str, float]]:
     """``{token: {metric: value}}`` of the valid tokens in the newest per-token CSV of an evaluation folder
     (NaN where a metric does not apply; the summary row is skipped): :func:`navsim_ext.evaluation.compare.
@@ -129,5 +142,5 @@ def label_table(breakdown: Mapping[str, Mapping[str, object]], metric: str = "sc
     return "\n".join(lines)
 
 
-__all__ = ["SCENE_LABELS", "KIND_COLUMNS", "METRICS", "read_scene_labels", "read_scene_kinds", "read_token_scores",
-           "scores_by_label", "label_table"]
+__all__ = ["SCENE_LABELS", "KIND_COLUMNS", "METRICS", "read_scene_labels", "read_scene_kinds", "read_log_kinds",
+           "read_token_scores", "scores_by_label", "label_table"]

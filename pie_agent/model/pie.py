@@ -17,6 +17,7 @@ from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.diffusion_head import TruncatedDiffusionHead
+from pie_agent.model.drivable_check import off_drivable_counts, select_on_drivable
 from pie_agent.model.heads import ActionHead, AgentHead, BEVSemanticHead, VelocityHead
 from pie_agent.model.mlp_head import TrajectoryMLPHead
 from pie_agent.model.moe import moe_aux_loss
@@ -76,6 +77,13 @@ class PIEModel(nn.Module):
                 config.diffusion_dropout)
         else:
             self.trajectory_head = TrajectoryMLPHead(d, config.d_ffn, config.num_poses)
+        # A learned re-ranker (not in the paper) is kept out of the module tree: its weights live in their own file,
+        # so PIE checkpoints load with or without it.
+        self._candidate_scorer = None
+        if config.candidate_scorer_path is not None:
+            from pie_agent.candidate_scorer import load_scorer  # lazy: only this option needs it
+
+            self.__dict__["_candidate_scorer"] = load_scorer(config.candidate_scorer_path)
 
     # ------------------------------------------------------------------ inputs
     def _check_features(self, features: Dict[str, torch.Tensor]) -> None:
@@ -158,6 +166,10 @@ class PIEModel(nn.Module):
             anchors = self.anchor_bank.select(action_index)
             planning_bev = self._planning_bev(keyval[:, :-1], bev_feature)
             pred.update(self.trajectory_head(anchors, planning_bev, agent_features, trajectory_query, refine))
+            if c.drivable_check and not self.training:
+                self._check_drivable(pred)
+            if self._candidate_scorer is not None and not self.training:
+                self._rerank(pred, status)
             pred["anchors"] = anchors
             pred["anchor_set"] = action_index
         else:
@@ -166,6 +178,28 @@ class PIEModel(nn.Module):
         pred["moe_aux_loss"] = moe_aux_loss(self.decoder).float().to(status.device) if c.use_red \
             else status.new_zeros(())
         return pred
+
+    def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor) -> None:
+        """Re-pick ``trajectory`` / ``trajectory_mode`` by the learned candidate scorer (not in the paper); the
+        head's own pick stays as ``trajectory_mode_unchecked``."""
+        from pie_agent.candidate_scorer import candidate_features
+
+        features = candidate_features(pred, status, self.config.bev_radius, self.config.drivable_check_threshold)
+        with torch.no_grad():
+            mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
+        rows = torch.arange(len(mode), device=mode.device)
+        pred.update(trajectory_mode_unchecked=pred["trajectory_mode"], trajectory_mode=mode,
+                    trajectory=pred["trajectory_candidates"][rows, mode])
+
+    def _check_drivable(self, pred: Dict[str, torch.Tensor]) -> None:
+        """Re-pick ``trajectory`` / ``trajectory_mode`` with the drivable-area check (not in the paper); the head's
+        own pick stays as ``trajectory_mode_unchecked``, the counts as ``trajectory_off_drivable`` (B, K)."""
+        off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], self.config.bev_radius,
+                                  self.config.drivable_check_threshold)
+        mode = select_on_drivable(pred["trajectory_scores"], off)
+        rows = torch.arange(len(mode), device=mode.device)
+        pred.update(trajectory_mode_unchecked=pred["trajectory_mode"], trajectory_off_drivable=off,
+                    trajectory_mode=mode, trajectory=pred["trajectory_candidates"][rows, mode])
 
 
 __all__ = ["PIEModel", "FEATURE_KEYS"]

@@ -1,0 +1,77 @@
+"""Report helpers of ``bench/learning.py``: the score table, per-token scores, the breakdown by scene kind, paired
+differences between rows and the learning-curve report (kept apart so the bench script stays one screenful per step)."""
+from __future__ import annotations
+
+from typing import Any, Dict
+
+
+def table(scores: Dict[str, Any]) -> str:
+    """EPDMS and PDMS blocks: one row per agent, the aggregate then every sub-score, in percent."""
+    lines = []
+    for metric in ("EPDMS", "PDMS"):
+        keys = list(next(iter(scores.values()))[metric]["subscores"])
+        lines.append(f"{metric:<18}" + "".join(f"{k[:10]:>11}" for k in ["score"] + keys))
+        for name, values in scores.items():
+            row = [values[metric]["score"]] + [values[metric]["subscores"][k] for k in keys]
+            lines.append(f"{name:<18}" + "".join(f"{100 * float(v):>11.2f}" if v is not None and v == v else f"{'-':>11}"
+                                                   for v in row))
+    return "\n".join(lines)
+
+
+def curve_report(cfg, curve: Dict[str, Any], baselines: Dict[str, Any], tokens) -> str:
+    """Paired differences to the final weights (``tokens``: per-token scores of every row, :func:`token_scores`),
+    the PNG (baselines as lines) and the text table of ``curve``."""
+    from pie_agent.learning_curve import add_differences_to_final, curve_table, plot_learning_curve
+
+    add_differences_to_final(curve["points"], {row: {token: values["score"] for token, values in per_token.items()}
+                                               for row, per_token in tokens.items()}, seed=cfg.seed)
+    shown = [n for n in ("ego_status_mlp", "constant_velocity", "pdm_closed", "human") if n in baselines]
+    curve["png"] = plot_learning_curve(curve["points"], {n: baselines[n]["EPDMS"]["score"] for n in shown},
+                                       str(cfg.work / "learning_curve.png"))
+    return f"learning curve (PNG {curve['png']}):\n{curve_table(curve['points'])}"
+
+
+def token_scores(cfg, agents) -> Dict[str, Dict[str, Dict[str, float]]]:
+    """``{agent: {token: {metric: value}}}`` of every row's v2 (EPDMS) per-token CSV, read once for both uses below."""
+    from navsim_ext.synthetic.scene_breakdown import read_token_scores
+
+    return {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
+
+
+def scene_breakdown(cfg, scores):
+    """Mean EPDMS, NC, DAC and HC (v2 runs) of every agent row per scene label of the test split, and per scene
+    kind (site, ego manoeuvre) with the points of each agent's EPDMS gap to the human that each kind accounts for."""
+    from navsim_ext.synthetic.scene_breakdown import read_scene_kinds, read_scene_labels, scores_by_label
+
+    return (scores_by_label(read_scene_labels(cfg.root), scores),
+            scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
+
+
+def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
+    """EPDMS of every PIE row minus each baseline (and the EMA row minus its raw weights, a drivable-checked or re-ranked
+    row minus the same row as the head picks), per test scene, with a 95 % paired-bootstrap interval in points: how much of a gap the
+    choice of the test scenes alone could make (the noise of training - another seed of the same recipe - is not
+    included)."""
+    from navsim_ext.evaluation.compare import paired_score_difference
+
+    epdms = {name: {token: values["score"] for token, values in per_token.items()} for name, per_token in scores.items()}
+    pairs = [(row, base) for row in epdms if row.startswith("pie") for base in baselines if base in epdms]
+    if "pie_raw" in epdms:
+        pairs.append(("pie", "pie_raw"))
+    pairs += [(row, row.rsplit("_", 1)[0]) for row in epdms if row.endswith(("_drivable", "_reranked"))]  # vs plain
+    return {f"{row} - {base}": paired_score_difference(epdms[row], epdms[base], seed=seed) for row, base in pairs}
+
+
+def selection_differences(cfg, selection: Dict[str, Any]) -> None:
+    """Adds ``learned_minus_head`` and ``oracle_minus_head`` (EPDMS points, 95 % paired-bootstrap interval over the
+    test scenes) to each inference's candidate-selection report, from the step's saved per-candidate matrix."""
+    import numpy as np
+
+    from navsim_ext.evaluation.compare import paired_score_difference
+
+    for label, report in selection.items():
+        saved = np.load(cfg.work / f"candidates_{label}" / "matrix.npz")
+        epdms, rows, tokens = saved["test_epdms"], np.arange(len(saved["tokens"])), [str(t) for t in saved["tokens"]]
+        head = dict(zip(tokens, epdms[rows, saved["scores"].argmax(axis=1)]))
+        for name, values in (("learned", epdms[rows, saved["learned"]]), ("oracle", epdms.max(axis=1))):
+            report[f"{name}_minus_head"] = paired_score_difference(dict(zip(tokens, values)), head, seed=cfg.seed)

@@ -1,0 +1,200 @@
+"""A learned re-ranker of PIE's candidates - not in the paper (the scoring idea of Hydra-MDP-style NAVSIM planners).
+
+PIE's diffusion head proposes K candidates and its classifier, trained to find the one nearest the expert, picks
+one. :mod:`pie_agent.candidate_selection` shows that the best of the K would score far higher than the pick. This
+module learns to pick by the *driving score* instead: each candidate gets a few features computed from the
+network's own outputs only (head score, the BEV head's drivable check, progress, speed / acceleration / jerk /
+yaw rate against the ego status, clearance to the predicted agents moved at their predicted velocity), and a
+small MLP is trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise
+loss: cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). At inference it
+needs no privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Mapping, Optional, Tuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_probability, off_drivable_counts,
+                                           sample_bev)
+
+SUMMARY_NAMES = ("score", "score_minus_best", "off_drivable", "progress", "progress_vs_best", "speed_jump",
+                 "max_accel", "max_jerk", "max_yaw_rate", "final_lateral", "min_clearance", "overlap_steps",
+                 "distance_to_best", "agreement")
+NUM_POSES = 8
+PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable", "clearance")
+                      for i in range(NUM_POSES))
+STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_unknown", "vx", "vy", "ax", "ay")
+FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
+DT = 0.5  # seconds between the candidates' poses (NAVSIM: 8 poses over 4 s)
+EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
+
+
+def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, bev_radius: float,
+                       threshold: float = 0.5, agent_threshold: float = 0.5) -> torch.Tensor:
+    """Batched PIE predictions -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]: the
+    :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the BEV
+    head's drivable probability under the pose, clearance to the predicted agents) and the ego status.
+
+    pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
+    ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
+    (B, 8) = command one-hot (4), velocity (2), acceleration (2) as the feature builder writes it.
+    """
+    poses = pred["trajectory_candidates"].float()
+    scores = pred["trajectory_scores"].float()
+    b, k, p = poses.shape[:3]
+    if p != NUM_POSES:
+        raise ValueError(f"candidate_features: candidates have {p} poses, the features are laid out for {NUM_POSES}")
+    off = off_drivable_counts(poses, pred["bev_semantic_map"], bev_radius, threshold).float() / (5 * p)
+    steps = torch.cat([poses[..., :1, :2], poses[..., 1:, :2] - poses[..., :-1, :2]], dim=2)  # from the origin
+    speed = steps.norm(dim=-1) / DT  # (B, K, P)
+    ego_speed = status[:, 4:6].float().norm(dim=-1)[:, None, None].expand(b, k, 1)
+    accel = torch.diff(torch.cat([ego_speed, speed], dim=-1), dim=-1) / DT
+    jerk = torch.diff(accel, dim=-1) / DT
+    heading = torch.cat([torch.zeros_like(poses[..., :1, 2]), poses[..., 2]], dim=-1)
+    yaw_rate = torch.atan2(torch.sin(torch.diff(heading, dim=-1)), torch.cos(torch.diff(heading, dim=-1))) / DT
+    progress = steps.norm(dim=-1).sum(dim=-1)  # path length (B, K)
+    per_pose_clearance = _agent_clearance(poses, pred, agent_threshold)  # (B, K, P)
+    clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
+    # agreement with the other modes: mean waypoint distance to the best-scoring one and to all, weighted by score
+    spread = (poses[:, :, None, :, :2] - poses[:, None, :, :, :2]).norm(dim=-1).mean(dim=-1)  # (B, K, K)
+    best = scores.argmax(dim=-1)
+    to_best = spread[torch.arange(b), :, best]  # (B, K)
+    agreement = (spread * scores.softmax(dim=-1)[:, None, :]).sum(dim=-1)
+    summary = [scores, scores - scores.max(dim=-1, keepdim=True).values, off, progress / 40.0,
+               progress / progress.max(dim=-1, keepdim=True).values.clamp(min=1.0),
+               (speed[..., 0] - ego_speed[..., 0]) / 5.0, accel.abs().amax(dim=-1) / 5.0,
+               jerk.abs().amax(dim=-1) / 10.0, yaw_rate.abs().amax(dim=-1), poses[..., -1, 1] / 10.0,
+               clearance.clamp(-5.0, 20.0) / 10.0, overlaps / p, to_best / 10.0, agreement / 10.0]
+    drivable, inside = sample_bev(drivable_probability(pred["bev_semantic_map"]), poses[..., :2].reshape(b, k * p, 2),
+                                  bev_radius)
+    drivable = torch.where(inside, drivable, torch.ones_like(drivable)).reshape(b, k, p)  # unknown: not held against
+    profile = [poses[..., 0] / 40.0, poses[..., 1] / 10.0, poses[..., 2], drivable,
+               per_pose_clearance.clamp(-5.0, 20.0) / 10.0]
+    status = status.float()
+    context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
+    return torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
+
+
+def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], threshold: float) -> torch.Tensor:
+    """(B, K, P) per pose: the smallest centre distance minus both bounding radii between the candidate and the
+    confident predicted agents moved at constant (predicted) velocity; 20 m without a confident agent."""
+    states = pred["agent_states"].float()  # (B, N, 5)
+    confident = pred["agent_labels"].float().sigmoid() >= threshold  # (B, N)
+    velocity = pred.get("agent_velocities")
+    velocity = torch.zeros_like(states[..., :2]) if velocity is None else velocity.float()
+    p = poses.shape[2]
+    times = torch.arange(1, p + 1, dtype=poses.dtype, device=poses.device) * DT  # (P,)
+    future = states[:, None, :, :2] + times[:, None, None] * velocity[:, None]  # (B, P, N, 2)
+    radius = 0.5 * states[..., 3:5].norm(dim=-1)  # (B, N)
+    gap = (poses[:, :, :, None, :2] - future[:, None]).norm(dim=-1) - radius[:, None, None] - EGO_RADIUS  # (B,K,P,N)
+    gap = gap.masked_fill(~confident[:, None, None, :], 20.0)
+    return gap.amin(dim=-1) if gap.shape[-1] else torch.full(poses.shape[:3], 20.0)
+
+
+class CandidateScorer(nn.Module):
+    """(..., F) candidate features -> (...) preference logits; higher = expected to drive better."""
+
+    def __init__(self, num_features: int = len(FEATURE_NAMES), hidden: int = 64):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, 1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.net(features).squeeze(-1)
+
+
+@dataclass
+class ScorerFit:
+    scorer: CandidateScorer
+    history: Dict[str, list]
+
+
+def listwise_loss(logits: torch.Tensor, epdms: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Cross-entropy of softmax(logits) (B, K) against softmax(epdms / temperature) (B, K): the best candidates
+    of each scene get the mass, whatever the absolute level of its scores."""
+    target = F.softmax(epdms / temperature, dim=-1)
+    return -(target * F.log_softmax(logits, dim=-1)).sum(dim=-1).mean()
+
+
+def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: float = 3e-3,
+               temperature: float = 0.5, weight_decay: float = 1e-4, seed: int = 0,
+               val_fraction: float = 0.1) -> ScorerFit:
+    """Train a :class:`CandidateScorer` full-batch on (N, K, F) features and (N, K) EPDMS in [0, 1]. The last
+    ``val_fraction`` of the scenes is held out: ``history`` holds per-epoch train loss and the EPDMS (percent) of
+    the scorer's pick on the held-out scenes; the returned scorer is the one of the best held-out epoch."""
+    features, epdms = np.asarray(features, dtype=np.float32), np.asarray(epdms, dtype=np.float32)
+    if features.ndim != 3 or epdms.shape != features.shape[:2] or not len(epdms):
+        raise ValueError(f"fit_scorer: features {features.shape} must be (N, K, F) with epdms (N, K), N > 0")
+    if not (np.isfinite(features).all() and np.isfinite(epdms).all()):
+        raise ValueError("fit_scorer: features / EPDMS contain NaN or inf")
+    torch.manual_seed(seed)
+    n_val = max(1, int(round(val_fraction * len(epdms)))) if len(epdms) > 1 else 0
+    x, y = torch.from_numpy(features), torch.from_numpy(epdms)
+    x_train, y_train, x_val, y_val = x[:len(x) - n_val], y[:len(y) - n_val], x[len(x) - n_val:], y[len(y) - n_val:]
+    scorer = CandidateScorer(features.shape[-1])
+    optimizer = torch.optim.AdamW(scorer.parameters(), lr=lr, weight_decay=weight_decay)
+    history: Dict[str, list] = {"train_loss": [], "val_pick_epdms": []}
+    best: Optional[Tuple[float, dict]] = None
+    for _ in range(epochs):
+        scorer.train()
+        loss = listwise_loss(scorer(x_train), y_train, temperature)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        history["train_loss"].append(round(float(loss.detach()), 5))
+        if n_val:
+            value = pick_epdms(scorer, x_val.numpy(), y_val.numpy())
+            history["val_pick_epdms"].append(value)
+            if best is None or value > best[0]:
+                best = (value, {k: v.clone() for k, v in scorer.state_dict().items()})
+    if best is not None:
+        scorer.load_state_dict(best[1])
+    return ScorerFit(scorer.eval(), history)
+
+
+def save_scorer(scorer: CandidateScorer, path, **metadata) -> str:
+    """Write a fitted scorer with the feature layout it expects (``FEATURE_NAMES``) and free-form ``metadata``."""
+    hidden = scorer.net[0].out_features
+    torch.save({"state_dict": scorer.state_dict(), "feature_names": list(FEATURE_NAMES), "hidden": hidden,
+                "metadata": metadata}, str(path))
+    return str(path)
+
+
+def load_scorer(path) -> CandidateScorer:
+    """Read a file of :func:`save_scorer`; ValueError naming the file when it is not one or was trained on another
+    feature layout than this version computes."""
+    try:
+        saved = torch.load(str(path), map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"candidate scorer file {path} does not exist") from None
+    if not isinstance(saved, dict) or "state_dict" not in saved or "feature_names" not in saved:
+        raise ValueError(f"candidate scorer file {path}: not written by pie_agent.candidate_scorer.save_scorer")
+    if list(saved["feature_names"]) != list(FEATURE_NAMES):
+        raise ValueError(f"candidate scorer file {path} was trained on {len(saved['feature_names'])} features "
+                         f"{saved['feature_names'][:3]}..., this version computes {len(FEATURE_NAMES)} "
+                         f"{list(FEATURE_NAMES[:3])}...: refit it")
+    scorer = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)))
+    scorer.load_state_dict(saved["state_dict"])
+    return scorer.eval()
+
+
+@torch.no_grad()
+def choose(scorer: CandidateScorer, features: np.ndarray) -> np.ndarray:
+    """(N, K, F) features -> (N,) index of the candidate the scorer ranks first."""
+    return scorer.eval()(torch.as_tensor(features, dtype=torch.float32)).argmax(dim=-1).numpy()
+
+
+@torch.no_grad()
+def pick_epdms(scorer: CandidateScorer, features: np.ndarray, epdms: np.ndarray) -> float:
+    """Mean EPDMS (percent) of the candidate the scorer ranks first, (N, K, F) features and (N, K) EPDMS."""
+    chosen = choose(scorer, features)
+    return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
+
+
+__all__ = ["FEATURE_NAMES", "candidate_features", "CandidateScorer", "listwise_loss", "fit_scorer", "choose",
+           "pick_epdms", "ScorerFit", "save_scorer", "load_scorer"]

@@ -1,0 +1,128 @@
+"""Learned re-ranker of PIE's candidates (pie_agent.candidate_scorer): features by hand, the fit learns a rule."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pie_agent.bev_semantic import ROAD
+from pie_agent.candidate_scorer import (EGO_RADIUS, FEATURE_NAMES, candidate_features, choose, fit_scorer,
+                                        listwise_loss)
+
+
+def _prediction(agent_xy=(30.0, 0.0), agent_logit=5.0, agent_velocity=(0.0, 0.0)):
+    """Two candidates of 8 poses: 0 drives 5 m/s straight on, 1 stands still. One road-only BEV."""
+    t = torch.arange(1, 9, dtype=torch.float32) * 0.5
+    moving = torch.stack([5.0 * t, torch.zeros(8), torch.zeros(8)], dim=-1)
+    still = torch.zeros(8, 3)
+    bev = torch.full((1, 7, 16, 32), -10.0)
+    bev[0, ROAD] = 10.0
+    states = torch.tensor([[[*agent_xy, 0.0, 4.0, 2.0]]])
+    return {"trajectory_candidates": torch.stack([moving, still])[None], "trajectory_scores": torch.tensor([[2.0, 0.5]]),
+            "bev_semantic_map": bev, "agent_states": states, "agent_labels": torch.tensor([[agent_logit]]),
+            "agent_velocities": torch.tensor([[agent_velocity]])}
+
+
+def _status(speed):
+    return torch.tensor([[0.0, 1.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0]])
+
+
+def test_candidate_features_by_hand():
+    features = candidate_features(_prediction(), _status(5.0), bev_radius=32.0)
+    assert features.shape == (1, 2, len(FEATURE_NAMES))
+    f = {name: features[0, :, i] for i, name in enumerate(FEATURE_NAMES)}
+    assert f["score_minus_best"].tolist() == [0.0, -1.5]
+    assert f["off_drivable"].tolist() == [0.0, 0.0]  # all road
+    assert f["progress"].tolist() == pytest.approx([20.0 / 40.0, 0.0])
+    assert f["progress_vs_best"].tolist() == pytest.approx([1.0, 0.0])
+    assert f["speed_jump"].tolist() == pytest.approx([0.0, -1.0])  # 5 m/s -> 5 m/s; -> 0 m/s (/ 5)
+    assert f["max_accel"].tolist() == pytest.approx([0.0, 10.0 / 5.0])  # standing still from 5 m/s in 0.5 s
+    assert f["max_yaw_rate"].tolist() == [0.0, 0.0]
+    # the agent stands 30 m ahead: the moving candidate ends at x = 20 m, 10 m short of its centre
+    radius = 0.5 * float(np.hypot(4.0, 2.0))
+    assert f["min_clearance"][0].item() == pytest.approx((10.0 - radius - EGO_RADIUS) / 10.0, abs=1e-4)
+    assert f["overlap_steps"].tolist() == [0.0, 0.0]
+    # candidate 0 is the best-scoring one; the still one is on average 11.25 m from it (mean of 2.5 ... 20 m)
+    assert f["distance_to_best"].tolist() == pytest.approx([0.0, 1.125])
+    assert f["drivable_3"].tolist() == pytest.approx([1.0, 1.0])  # road under the pose; at the origin: not judged
+    assert f["x_7"].tolist() == pytest.approx([0.5, 0.0]) and f["vx"].tolist() == pytest.approx([0.5, 0.5])
+    assert f["command_straight"].tolist() == [1.0, 1.0]
+    with pytest.raises(ValueError, match="poses"):
+        candidate_features({**_prediction(), "trajectory_candidates": torch.zeros(1, 2, 6, 3)}, _status(5.0), 32.0)
+
+
+def test_agent_clearance_uses_predicted_velocity_and_confidence():
+    oncoming = candidate_features(_prediction(agent_xy=(40.0, 0.0), agent_velocity=(-5.0, 0.0)), _status(5.0), 32.0)
+    index = FEATURE_NAMES.index("overlap_steps")
+    assert oncoming[0, 0, index] > 0  # meets the moving candidate head-on
+    ignored = candidate_features(_prediction(agent_xy=(40.0, 0.0), agent_logit=-5.0, agent_velocity=(-5.0, 0.0)),
+                                 _status(5.0), 32.0)
+    assert ignored[0, 0, index] == 0 and ignored[0, 0, FEATURE_NAMES.index("min_clearance")] == pytest.approx(2.0)
+
+
+def test_listwise_loss_prefers_ranking_the_best_first():
+    epdms = torch.tensor([[1.0, 0.0, 0.5]])
+    good, bad = torch.tensor([[3.0, -3.0, 0.0]]), torch.tensor([[-3.0, 3.0, 0.0]])
+    assert listwise_loss(good, epdms, 0.1) < listwise_loss(bad, epdms, 0.1)
+
+
+def test_fit_scorer_learns_a_rule_hidden_in_one_feature():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(300, 6, 3)).astype(np.float32)
+    epdms = (features[..., 1] > 0.5).astype(np.float32)  # only feature 1 matters
+    fit = fit_scorer(features, epdms, epochs=150, seed=0)
+    picked = epdms[np.arange(300), choose(fit.scorer, features)]
+    assert picked.mean() > 0.9 and fit.history["val_pick_epdms"][-1] > 80
+    assert fit.history["train_loss"][-1] < fit.history["train_loss"][0]
+    with pytest.raises(ValueError, match="must be"):
+        fit_scorer(features[..., 0], epdms)
+    with pytest.raises(ValueError, match="NaN"):
+        fit_scorer(np.full_like(features, np.nan), epdms)
+
+
+def test_scorer_file_round_trip_and_refusals(tmp_path):
+    from pie_agent.candidate_scorer import CandidateScorer, load_scorer, save_scorer
+
+    torch.manual_seed(0)
+    scorer = CandidateScorer(len(FEATURE_NAMES), hidden=16)
+    path = save_scorer(scorer, tmp_path / "s.pt", inference="t0")
+    loaded = load_scorer(path)
+    x = torch.randn(2, 5, len(FEATURE_NAMES))
+    assert torch.equal(loaded(x), scorer.eval()(x))
+    saved = torch.load(path, weights_only=False)
+    saved["feature_names"] = saved["feature_names"][:-1]
+    torch.save(saved, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="old.pt was trained on"):
+        load_scorer(tmp_path / "old.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not written by"):
+        load_scorer(tmp_path / "other.pt")
+    with pytest.raises(FileNotFoundError, match="nowhere.pt"):
+        load_scorer(tmp_path / "nowhere.pt")
+
+
+def test_pie_model_reranks_with_a_scorer_file_at_inference_only(tmp_path):
+    from pie_agent.candidate_scorer import CandidateScorer, save_scorer
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    torch.manual_seed(0)
+    path = save_scorer(CandidateScorer(len(FEATURE_NAMES), hidden=8), tmp_path / "s.pt")
+    with pytest.raises(ValueError, match="candidate_scorer_path"):
+        PIEConfig.tiny(candidate_scorer_path=path, drivable_check=True)
+    plain = PIEModel(PIEConfig.tiny())
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=path))
+    assert set(model.state_dict()) == set(plain.state_dict())  # checkpoints load with or without the re-ranker
+    model.load_state_dict(plain.state_dict())
+    features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
+                "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1)}
+    model.eval()
+    with torch.no_grad():
+        torch.manual_seed(1)
+        pred = model(features)
+    expected = model._candidate_scorer(candidate_features(
+        {k: v for k, v in pred.items()}, features["status_feature"], model.config.bev_radius)).argmax(dim=-1)
+    assert torch.equal(pred["trajectory_mode"], expected) and "trajectory_mode_unchecked" in pred
+    assert torch.equal(pred["trajectory"], pred["trajectory_candidates"][torch.arange(2), expected])
+    model.train()
+    assert "trajectory_mode_unchecked" not in model(features)
