@@ -169,9 +169,11 @@ def load_scorer(path) -> CandidateScorer:
     """Read a file of :func:`save_scorer`; ValueError naming the file when it is not one or was trained on another
     feature layout than this version computes."""
     try:
-        saved = torch.load(str(path), map_location="cpu", weights_only=False)
+        saved = torch.load(str(path), map_location="cpu", weights_only=True)  # tensors, lists and numbers only
     except FileNotFoundError:
         raise FileNotFoundError(f"candidate scorer file {path} does not exist") from None
+    except Exception as error:  # not a torch file, or one holding more than tensors and plain values
+        raise ValueError(f"candidate scorer file {path}: cannot be read ({type(error).__name__}: {error})") from None
     if not isinstance(saved, dict) or "state_dict" not in saved or "feature_names" not in saved:
         raise ValueError(f"candidate scorer file {path}: not written by pie_agent.candidate_scorer.save_scorer")
     if list(saved["feature_names"]) != list(FEATURE_NAMES):

@@ -99,6 +99,9 @@ def test_scorer_file_round_trip_and_refusals(tmp_path):
         load_scorer(tmp_path / "other.pt")
     with pytest.raises(FileNotFoundError, match="nowhere.pt"):
         load_scorer(tmp_path / "nowhere.pt")
+    (tmp_path / "text.pt").write_text("not a torch file")
+    with pytest.raises(ValueError, match="text.pt: cannot be read"):
+        load_scorer(tmp_path / "text.pt")
 
 
 def test_pie_model_reranks_with_a_scorer_file_at_inference_only(tmp_path):
