@@ -1,0 +1,103 @@
+"""Fit PIE's learned candidate re-ranker (``pie_agent.candidate_scorer``; not in the paper) on your own data.
+
+Needs a trained PIE checkpoint, its feature cache (``pie-navsim-cache`` / NAVSIM's ``run_dataset_caching.py``,
+the training scenes) and a v2 metric cache of (some of) those scenes (``pie-navsim-metric-caching`` or NAVSIM's
+``run_metric_caching.py``). Every candidate of up to ``--scenes`` cached scenes is scored with our PDM scorer,
+the re-ranker is fitted on the scores and written to ``--out``; use it with
+``+agent.config.candidate_scorer_path=<out>`` (and the same ``inference_start_timestep``).
+
+    python -m pie_agent.cli.fit_candidate_scorer --checkpoint exp/pie/checkpoints/last.ckpt \
+        --feature-cache exp/training_cache --metric-cache exp/metric_cache_train --inference-start 0 \
+        --scenes 1000 --work exp/scorer --out exp/scorer/candidate_scorer.pt
+
+Scoring resumes: rerunning with the same ``--work`` continues each candidate's journal.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import torch
+
+
+class _TokenSubset(torch.utils.data.Dataset):
+    """Some tokens of a cache dataset, keeping the ``tokens`` attribute the candidate collector reads."""
+
+    def __init__(self, dataset, tokens: List[str]):
+        index = {token: i for i, token in enumerate(dataset.tokens)}
+        self.dataset, self.tokens, self._rows = dataset, list(tokens), [index[t] for t in tokens]
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, i: int):
+        return self.dataset[self._rows[i]]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="PIE Lightning checkpoint or state dict")
+    parser.add_argument("--config", default=None, help="PIEConfig YAML (default: stored in the checkpoint)")
+    parser.add_argument("--preset", default="small", help="PIEConfig preset when neither --config nor a stored one")
+    parser.add_argument("--anchors", default=None, help="anchor .npz (overrides the config's anchor_path)")
+    parser.add_argument("--feature-cache", required=True, help="PIE feature cache of the training scenes")
+    parser.add_argument("--metric-cache", required=True, help="v2 metric cache of (some of) those scenes")
+    parser.add_argument("--inference-start", type=int, default=None,
+                        help="PIEConfig.inference_start_timestep the re-ranker is fitted for (default: the config's)")
+    parser.add_argument("--scenes", type=int, default=1000, help="at most this many scenes (spread over the cache)")
+    parser.add_argument("--temperature", type=float, default=0.5, help="listwise target softmax(EPDMS / T)")
+    parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="scoring processes (1 = sequential)")
+    parser.add_argument("--work", required=True, help="folder of the per-candidate trajectories and scores")
+    parser.add_argument("--out", required=True, help="the re-ranker file to write")
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    from navsim_ext.evaluation.backend import PDMBackend
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import fit_scorer, save_scorer
+    from pie_agent.candidate_selection import collect_from_cache, score_candidates
+    from pie_agent.cli.visualize import choose_config
+
+    if args.scenes < 2:
+        raise SystemExit(f"--scenes {args.scenes}: need at least 2 scenes to fit and hold out")
+    values = choose_config(args)
+    if args.inference_start is not None:
+        values["inference_start_timestep"] = args.inference_start
+    agent = PIEAgent(config=values, checkpoint_path=args.checkpoint)
+    agent.initialize()
+    if not agent.config.diffusion_head:
+        raise SystemExit(f"{args.checkpoint}: the re-ranker needs the diffusion head's candidates")
+    cached = CacheOnlyDataset(args.feature_cache, agent.get_feature_builders(), [], show_progress=False)
+    scored = PDMBackend("v2").cache_index(args.metric_cache)
+    tokens = sorted(t for t in cached.tokens if t in scored)
+    if len(tokens) < 2:
+        raise SystemExit(f"only {len(tokens)} token(s) are in both {args.feature_cache} and {args.metric_cache}")
+    tokens = tokens[:: max(1, len(tokens) // args.scenes)][: args.scenes]
+    print(f"fitting on {len(tokens)} scenes (of {len(cached.tokens)} cached, {len(scored)} in the metric cache)",
+          file=sys.stderr)
+    found = collect_from_cache(agent.model, _TokenSubset(cached, tokens), seed=args.seed)
+    worker = "process" if args.workers > 1 else "sequential"
+    epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)
+    fit = fit_scorer(found.features, epdms, epochs=args.epochs, temperature=args.temperature, seed=args.seed)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    save_scorer(fit.scorer, args.out, inference_start_timestep=agent.config.inference_start_timestep,
+                scenes=len(tokens), checkpoint=str(args.checkpoint))
+    rows = np.arange(len(epdms))
+    summary = {"scenes": len(tokens), "head_epdms": round(100 * float(epdms[rows, found.scores.argmax(1)].mean()), 2),
+               "oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2),
+               "held_out_pick_epdms": max(fit.history["val_pick_epdms"], default=None), "out": str(args.out)}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

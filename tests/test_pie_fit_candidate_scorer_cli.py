@@ -1,0 +1,66 @@
+"""pie_agent.cli.fit_candidate_scorer: feature cache + metric cache of a small world -> a re-ranker file PIE loads."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from _pie_agent_helpers import TINY, synthetic_world, use_world_maps, world_loader
+
+
+@pytest.fixture(scope="module")
+def caches(tmp_path_factory):
+    from navsim_ext.evaluation import SceneSplit
+    from navsim_ext.pdm.caching import cache_split
+    from navsim_ext.training.dataset import Dataset
+    from pie_agent.agent import PIEAgent
+
+    monkeypatch = pytest.MonkeyPatch()
+    world = synthetic_world()
+    use_world_maps(monkeypatch, world)
+    root = tmp_path_factory.mktemp("scorer_cli")
+    torch.manual_seed(0)
+    agent = PIEAgent(config=TINY, require_map=True)
+    torch.save(agent.state_dict(), root / "pie.pt")
+    loader = world_loader(world, agent.get_sensor_config())
+    Dataset(loader, agent.get_feature_builders(), agent.get_target_builders(), cache_path=str(root / "features"),
+            show_progress=False).cache_dataset()
+    split = SceneSplit(str(world / "navsim_logs" / "synthetic"),
+                       {"_target_": "navsim_ext.compat.SceneFilter", "num_history_frames": 4,
+                        "num_future_frames": 10, "frame_interval": 1, "has_route": False})
+    summary = cache_split(split, str(root / "metric"), worker="sequential", show_progress=False)
+    assert not summary["failed"]
+    yield root
+    monkeypatch.undo()
+
+
+def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
+    from pie_agent.cli.fit_candidate_scorer import main
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    out = caches / "scorer.pt"
+    args = ["--checkpoint", str(caches / "pie.pt"), "--preset", "tiny", "--feature-cache", str(caches / "features"),
+            "--metric-cache", str(caches / "metric"), "--inference-start", "0", "--epochs", "5",
+            "--work", str(caches / "work"), "--out", str(out)]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["scenes"] >= 2 and 0.0 <= summary["head_epdms"] <= summary["oracle_epdms"] <= 100.0
+    saved = torch.load(out, weights_only=True)
+    assert saved["metadata"]["inference_start_timestep"] == 0
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(out), inference_start_timestep=0))
+    assert model._candidate_scorer is not None
+    assert main(args) == 0  # a rerun resumes the finished journals
+
+
+def test_fit_cli_refuses_bad_input(caches, tmp_path):
+    from pie_agent.cli.fit_candidate_scorer import main
+
+    base = ["--checkpoint", str(caches / "pie.pt"), "--preset", "tiny", "--feature-cache", str(caches / "features"),
+            "--work", str(tmp_path / "w"), "--out", str(tmp_path / "s.pt")]
+    with pytest.raises(SystemExit, match="at least 2"):
+        main([*base, "--metric-cache", str(caches / "metric"), "--scenes", "1"])
+    (tmp_path / "empty_metric").mkdir()
+    with pytest.raises(Exception, match="empty_metric"):
+        main([*base, "--metric-cache", str(tmp_path / "empty_metric")])
