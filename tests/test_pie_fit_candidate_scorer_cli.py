@@ -62,5 +62,5 @@ def test_fit_cli_refuses_bad_input(caches, tmp_path):
     with pytest.raises(SystemExit, match="at least 2"):
         main([*base, "--metric-cache", str(caches / "metric"), "--scenes", "1"])
     (tmp_path / "empty_metric").mkdir()
-    with pytest.raises(Exception, match="empty_metric"):
+    with pytest.raises(FileNotFoundError, match="empty_metric: no metadata"):
         main([*base, "--metric-cache", str(tmp_path / "empty_metric")])
