@@ -81,8 +81,9 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, b
 
 
 def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], threshold: float) -> torch.Tensor:
-    """(B, K, P) per pose: the smallest centre distance minus both bounding radii between the candidate and the
-    confident predicted agents moved at constant (predicted) velocity; 20 m without a confident agent."""
+    """(B, K, P) per pose: the smallest distance from the candidate's (rear-axle) point to the centres of the
+    confident predicted agents moved at constant (predicted) velocity, minus both bounding radii - a coarse proxy
+    the scorer learns to read, not a collision test; 20 m without a confident agent."""
     states = pred["agent_states"].float()  # (B, N, 5)
     confident = pred["agent_labels"].float().sigmoid() >= threshold  # (B, N)
     velocity = pred.get("agent_velocities")
