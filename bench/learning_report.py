@@ -63,8 +63,9 @@ def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant
 
 
 def selection_differences(cfg, selection: Dict[str, Any]) -> None:
-    """Adds ``learned_minus_head`` and ``oracle_minus_head`` (EPDMS points, 95 % paired-bootstrap interval over the
-    test scenes) to each inference's candidate-selection report, from the step's saved per-candidate matrix."""
+    """Adds ``learned_minus_head``, ``learned_subscores_minus_head`` and ``oracle_minus_head`` (EPDMS points, 95 %
+    paired-bootstrap interval over the test scenes) to each inference's candidate-selection report, from the step's
+    saved per-candidate matrix."""
     import numpy as np
 
     from navsim_ext.evaluation.compare import paired_score_difference
@@ -73,5 +74,6 @@ def selection_differences(cfg, selection: Dict[str, Any]) -> None:
         saved = np.load(cfg.work / f"candidates_{label}" / "matrix.npz")
         epdms, rows, tokens = saved["test_epdms"], np.arange(len(saved["tokens"])), [str(t) for t in saved["tokens"]]
         head = dict(zip(tokens, epdms[rows, saved["scores"].argmax(axis=1)]))
-        for name, values in (("learned", epdms[rows, saved["learned"]]), ("oracle", epdms.max(axis=1))):
+        picks = [(name, epdms[rows, saved[name]]) for name in ("learned", "learned_subscores") if name in saved]
+        for name, values in picks + [("oracle", epdms.max(axis=1))]:
             report[f"{name}_minus_head"] = paired_score_difference(dict(zip(tokens, values)), head, seed=cfg.seed)

@@ -3,11 +3,13 @@
 PIE's diffusion head proposes K candidates and its classifier, trained to find the one nearest the expert, picks
 one. :mod:`pie_agent.candidate_selection` shows that the best of the K would score far higher than the pick. This
 module learns to pick by the *driving score* instead: each candidate gets a few features computed from the
-network's own outputs only (head score, the BEV head's drivable check, progress, speed / acceleration / jerk /
-yaw rate against the ego status, clearance to the predicted agents moved at their predicted velocity), and a
-small MLP is trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise
-loss: cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). At inference it
-needs no privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
+network's own outputs and inputs only (head score, the BEV head's drivable check, progress, speed / acceleration /
+jerk / yaw rate against the ego status, clearance to the predicted agents moved at their predicted velocity and to
+the current LiDAR returns, :mod:`pie_agent.lidar_clearance`), and a small MLP is trained on training scenes, where
+every candidate was scored by the PDM scorer, with a listwise loss: cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
+same MLP also predicts each EPDMS sub-score (:data:`SUBSCORE_NAMES`, binary cross-entropy; Hydra-MDP's targets),
+and may rank by the EPDMS those predictions compose to (:func:`composed_epdms`). At inference it needs no
+privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
 """
 from __future__ import annotations
 
@@ -19,30 +21,41 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from navsim_ext.pdm.config import PDMScorerConfig
+from pie_agent.lidar_clearance import CLEARANCE_CAP, lidar_clearance
 from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_probability, off_drivable_counts,
                                            sample_bev)
 
 SUMMARY_NAMES = ("score", "score_minus_best", "off_drivable", "progress", "progress_vs_best", "speed_jump",
                  "max_accel", "max_jerk", "max_yaw_rate", "final_lateral", "min_clearance", "overlap_steps",
-                 "distance_to_best", "agreement")
+                 "distance_to_best", "agreement", "lidar_min_clearance", "lidar_blocked_steps")
 NUM_POSES = 8
-PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable", "clearance")
+PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable", "clearance", "lidar")
                       for i in range(NUM_POSES))
 STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_unknown", "vx", "vy", "ax", "ay")
 FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
+# the per-candidate sub-scores of the v2 per-token CSV (navsim_ext.evaluation.results.V2_SUBSCORES): the four
+# multiplicative ones, then the weighted EP, TTC, LK, HC; EC compares two frames, not one candidate, so it is left out
+SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                  "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
+                  "history_comfort")
+SELECTIONS = ("listwise", "subscores", "sum")
 DT = 0.5  # seconds between the candidates' poses (NAVSIM: 8 poses over 4 s)
+LIDAR_BLOCKED = 1.0  # metres from the footprint grid to a LiDAR return: a blocked pose (grid spacing ~1.2 m)
 EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
 
 
-def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, bev_radius: float,
-                       threshold: float = 0.5, agent_threshold: float = 0.5) -> torch.Tensor:
-    """Batched PIE predictions -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]: the
-    :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the BEV
-    head's drivable probability under the pose, clearance to the predicted agents) and the ego status.
+def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
+                       bev_radius: float, threshold: float = 0.5, agent_threshold: float = 0.5) -> torch.Tensor:
+    """Batched PIE predictions and inputs -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]:
+    the :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the
+    BEV head's drivable probability under the pose, clearance to the predicted agents and to the current LiDAR
+    returns) and the ego status.
 
     pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
     ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
-    (B, 8) = command one-hot (4), velocity (2), acceleration (2) as the feature builder writes it.
+    (B, 8) = command one-hot (4), velocity (2), acceleration (2) and lidar (B, 1, R, R) as the feature builder
+    writes them.
     """
     poses = pred["trajectory_candidates"].float()
     scores = pred["trajectory_scores"].float()
@@ -60,6 +73,7 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, b
     progress = steps.norm(dim=-1).sum(dim=-1)  # path length (B, K)
     per_pose_clearance = _agent_clearance(poses, pred, agent_threshold)  # (B, K, P)
     clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
+    to_returns = lidar_clearance(lidar, poses, bev_radius)  # (B, K, P) metres, at most CLEARANCE_CAP
     # agreement with the other modes: mean waypoint distance to the best-scoring one and to all, weighted by score
     spread = (poses[:, :, None, :, :2] - poses[:, None, :, :, :2]).norm(dim=-1).mean(dim=-1)  # (B, K, K)
     best = scores.argmax(dim=-1)
@@ -69,12 +83,13 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, b
                progress / progress.max(dim=-1, keepdim=True).values.clamp(min=1.0),
                (speed[..., 0] - ego_speed[..., 0]) / 5.0, accel.abs().amax(dim=-1) / 5.0,
                jerk.abs().amax(dim=-1) / 10.0, yaw_rate.abs().amax(dim=-1), poses[..., -1, 1] / 10.0,
-               clearance.clamp(-5.0, 20.0) / 10.0, overlaps / p, to_best / 10.0, agreement / 10.0]
+               clearance.clamp(-5.0, 20.0) / 10.0, overlaps / p, to_best / 10.0, agreement / 10.0,
+               to_returns.amin(dim=-1) / CLEARANCE_CAP, (to_returns < LIDAR_BLOCKED).float().sum(dim=-1) / p]
     drivable, inside = sample_bev(drivable_probability(pred["bev_semantic_map"]), poses[..., :2].reshape(b, k * p, 2),
                                   bev_radius)
     drivable = torch.where(inside, drivable, torch.ones_like(drivable)).reshape(b, k, p)  # unknown: not held against
     profile = [poses[..., 0] / 40.0, poses[..., 1] / 10.0, poses[..., 2], drivable,
-               per_pose_clearance.clamp(-5.0, 20.0) / 10.0]
+               per_pose_clearance.clamp(-5.0, 20.0) / 10.0, to_returns / CLEARANCE_CAP]
     status = status.float()
     context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
     return torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
@@ -97,16 +112,46 @@ def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], thre
     return gap.amin(dim=-1) if gap.shape[-1] else torch.full(poses.shape[:3], 20.0)
 
 
-class CandidateScorer(nn.Module):
-    """(..., F) candidate features -> (...) preference logits; higher = expected to drive better."""
+def composed_epdms(probabilities: torch.Tensor) -> torch.Tensor:
+    """(..., len(SUBSCORE_NAMES)) sub-scores in [0, 1] -> (...) EPDMS as the v2 scorer composes them: the product
+    of NC, DAC, DDC, TLC times the weighted mean of EP, TTC, LK, HC and EC, EC taken as 1 (NAVSIM's weights)."""
+    weights = torch.as_tensor(PDMScorerConfig().weighted_metrics_array, dtype=probabilities.dtype,
+                              device=probabilities.device)  # [EP, TTC, LK, HC, EC]
+    weighted = (probabilities[..., 4:8] * weights[:4]).sum(dim=-1) + weights[4]
+    return probabilities[..., :4].prod(dim=-1) * weighted / weights.sum()
 
-    def __init__(self, num_features: int = len(FEATURE_NAMES), hidden: int = 64):
+
+class CandidateScorer(nn.Module):
+    """(..., F) candidate features -> (...) preference logits; higher = expected to drive better.
+
+    With ``num_subscores`` > 0 the last layer also predicts each of :data:`SUBSCORE_NAMES` (logits,
+    :meth:`outputs`), and ``selection`` says what the preference is: the listwise logit (``listwise``), the log
+    of :func:`composed_epdms` of the predicted sub-scores (``subscores``) or the two added (``sum``).
+    """
+
+    def __init__(self, num_features: int = len(FEATURE_NAMES), hidden: int = 64, num_subscores: int = 0,
+                 selection: str = "listwise"):
         super().__init__()
+        if num_subscores not in (0, len(SUBSCORE_NAMES)):
+            raise ValueError(f"CandidateScorer: num_subscores {num_subscores}: 0 or {len(SUBSCORE_NAMES)}")
+        if selection not in SELECTIONS or (selection != "listwise" and not num_subscores):
+            raise ValueError(f"CandidateScorer: selection {selection!r}: one of {SELECTIONS}, and other than "
+                             "'listwise' only with sub-score heads")
+        self.num_subscores, self.selection = num_subscores, selection
         self.net = nn.Sequential(nn.Linear(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, 1))
+                                 nn.Linear(hidden, 1 + num_subscores))
+
+    def outputs(self, features: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(..., F) -> listwise logits (...) and sub-score logits (..., num_subscores)."""
+        out = self.net(features)
+        return out[..., 0], out[..., 1:]
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.net(features).squeeze(-1)
+        listwise, subscores = self.outputs(features)
+        if self.selection == "listwise":
+            return listwise
+        composed = torch.log(composed_epdms(subscores.sigmoid()).clamp(min=1e-6))
+        return composed if self.selection == "subscores" else listwise + composed
 
 
 @dataclass
@@ -122,36 +167,57 @@ def listwise_loss(logits: torch.Tensor, epdms: torch.Tensor, temperature: float)
     return -(target * F.log_softmax(logits, dim=-1)).sum(dim=-1).mean()
 
 
+def subscore_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of sub-score logits against (..., M) targets in [0, 1] (soft: DDC 0.5, EP in
+    between); NaN targets (a metric that does not apply) are left out."""
+    known = torch.isfinite(targets)
+    if not known.any():
+        return logits.sum() * 0.0
+    return F.binary_cross_entropy_with_logits(logits[known], targets[known].clamp(0.0, 1.0))
+
+
 def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: float = 3e-3,
                temperature: float = 0.5, weight_decay: float = 1e-4, seed: int = 0,
-               val_fraction: float = 0.1) -> ScorerFit:
-    """Train a :class:`CandidateScorer` full-batch on (N, K, F) features and (N, K) EPDMS in [0, 1]. The last
-    ``val_fraction`` of the scenes is held out: ``history`` holds per-epoch train loss and the EPDMS (percent) of
-    the scorer's pick on the held-out scenes; the returned scorer is the one of the best held-out epoch."""
+               val_fraction: float = 0.1, subscores: Optional[np.ndarray] = None, subscore_weight: float = 1.0,
+               selection: str = "listwise", hidden: int = 64) -> ScorerFit:
+    """Train a :class:`CandidateScorer` full-batch on (N, K, F) features and (N, K) EPDMS in [0, 1]; with
+    ``subscores`` (N, K, len(SUBSCORE_NAMES)) also its sub-score heads (:func:`subscore_loss` times
+    ``subscore_weight`` added to the listwise loss), ranking by ``selection``. The last ``val_fraction`` of the
+    scenes is held out: ``history`` holds per-epoch train loss and the EPDMS (percent) of the scorer's pick on the
+    held-out scenes; the returned scorer is the one of the best held-out epoch."""
     features, epdms = np.asarray(features, dtype=np.float32), np.asarray(epdms, dtype=np.float32)
     if features.ndim != 3 or epdms.shape != features.shape[:2] or not len(epdms):
         raise ValueError(f"fit_scorer: features {features.shape} must be (N, K, F) with epdms (N, K), N > 0")
     if not (np.isfinite(features).all() and np.isfinite(epdms).all()):
         raise ValueError("fit_scorer: features / EPDMS contain NaN or inf")
+    if subscores is not None:
+        subscores = np.asarray(subscores, dtype=np.float32)
+        if subscores.shape != (*epdms.shape, len(SUBSCORE_NAMES)):
+            raise ValueError(f"fit_scorer: subscores {subscores.shape} must be (N, K, {len(SUBSCORE_NAMES)}) "
+                             f"with epdms {epdms.shape}")
     torch.manual_seed(seed)
     n_val = max(1, int(round(val_fraction * len(epdms)))) if len(epdms) > 1 else 0
+    n_train = len(epdms) - n_val
     x, y = torch.from_numpy(features), torch.from_numpy(epdms)
-    x_train, y_train, x_val, y_val = x[:len(x) - n_val], y[:len(y) - n_val], x[len(x) - n_val:], y[len(y) - n_val:]
-    scorer = CandidateScorer(features.shape[-1])
+    sub = None if subscores is None else torch.from_numpy(subscores)[:n_train]
+    scorer = CandidateScorer(features.shape[-1], hidden, 0 if subscores is None else len(SUBSCORE_NAMES), selection)
     optimizer = torch.optim.AdamW(scorer.parameters(), lr=lr, weight_decay=weight_decay)
     history: Dict[str, list] = {"train_loss": [], "val_pick_epdms": []}
     best: Optional[Tuple[float, dict]] = None
     for _ in range(epochs):
         scorer.train()
-        loss = listwise_loss(scorer(x_train), y_train, temperature)
+        listwise, sub_logits = scorer.outputs(x[:n_train])
+        loss = listwise_loss(listwise, y[:n_train], temperature)
+        if sub is not None:
+            loss = loss + subscore_weight * subscore_loss(sub_logits, sub)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         history["train_loss"].append(round(float(loss.detach()), 5))
         if n_val:
-            value = pick_epdms(scorer, x_val.numpy(), y_val.numpy())
+            value = pick_epdms(scorer, features[n_train:], epdms[n_train:])
             history["val_pick_epdms"].append(value)
-            if best is None or value > best[0]:
+            if best is None or value >= best[0]:  # ties: the later, longer-trained epoch
                 best = (value, {k: v.clone() for k, v in scorer.state_dict().items()})
     if best is not None:
         scorer.load_state_dict(best[1])
@@ -159,9 +225,11 @@ def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: f
 
 
 def save_scorer(scorer: CandidateScorer, path, **metadata) -> str:
-    """Write a fitted scorer with the feature layout it expects (``FEATURE_NAMES``) and free-form ``metadata``."""
+    """Write a fitted scorer with the feature layout it expects (``FEATURE_NAMES``), its sub-score heads and
+    selection, and free-form ``metadata``."""
     hidden = scorer.net[0].out_features
     torch.save({"state_dict": scorer.state_dict(), "feature_names": list(FEATURE_NAMES), "hidden": hidden,
+                "subscore_names": list(SUBSCORE_NAMES[:scorer.num_subscores]), "selection": scorer.selection,
                 "metadata": metadata}, str(path))
     return str(path)
 
@@ -181,7 +249,12 @@ def load_scorer(path) -> CandidateScorer:
         raise ValueError(f"candidate scorer file {path} was trained on {len(saved['feature_names'])} features "
                          f"{saved['feature_names'][:3]}..., this version computes {len(FEATURE_NAMES)} "
                          f"{list(FEATURE_NAMES[:3])}...: refit it")
-    scorer = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)))
+    subscores = list(saved.get("subscore_names", []))
+    if subscores and subscores != list(SUBSCORE_NAMES):
+        raise ValueError(f"candidate scorer file {path} predicts sub-scores {subscores}, this version knows "
+                         f"{list(SUBSCORE_NAMES)}: refit it")
+    scorer = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)), len(subscores),
+                             str(saved.get("selection", "listwise")))
     scorer.load_state_dict(saved["state_dict"])
     return scorer.eval()
 
@@ -199,5 +272,6 @@ def pick_epdms(scorer: CandidateScorer, features: np.ndarray, epdms: np.ndarray)
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
-__all__ = ["FEATURE_NAMES", "candidate_features", "CandidateScorer", "listwise_loss", "fit_scorer", "choose",
-           "pick_epdms", "ScorerFit", "save_scorer", "load_scorer"]
+__all__ = ["FEATURE_NAMES", "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
+           "listwise_loss", "subscore_loss", "fit_scorer", "choose", "pick_epdms", "ScorerFit", "save_scorer",
+           "load_scorer"]

@@ -11,7 +11,8 @@ The truncated-diffusion head refines K anchors into K candidates and outputs the
   over the ``k`` best-scoring ones only (uses only the network's own BEV prediction: a planner).
 
 :func:`collect_candidates` runs the agent over a scene loader, :func:`score_candidates` writes one trajectories file
-per candidate index and scores each (EPDMS, v2), :func:`selection_report` evaluates the rules from the matrix.
+per candidate index and scores each (EPDMS, v2; :func:`candidate_metrics` reads the sub-scores back),
+:func:`selection_report` evaluates the rules from the matrix.
 """
 from __future__ import annotations
 
@@ -37,13 +38,15 @@ class CandidateSet:
     features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features
 
 
-def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, config) -> Dict[str, np.ndarray]:
+def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
+                  config) -> Dict[str, np.ndarray]:
     """Batched predictions -> the CandidateSet arrays of those samples."""
     off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], config.bev_radius,
                               config.drivable_check_threshold)
     return {"candidates": pred["trajectory_candidates"].double().cpu().numpy(),
             "scores": pred["trajectory_scores"].float().cpu().numpy(), "off_drivable": off.cpu().numpy(),
-            "features": candidate_features(pred, status, config.bev_radius, config.drivable_check_threshold).numpy()}
+            "features": candidate_features(pred, status, lidar, config.bev_radius,
+                                           config.drivable_check_threshold).numpy()}
 
 
 def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) -> CandidateSet:
@@ -65,7 +68,8 @@ def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, prog
     for token in tqdm(tokens, desc="candidates", unit="scene", disable=not progress):
         pred = agent.predict(loader.get_agent_input_from_token(token))
         batch = {key: torch.from_numpy(value)[None] for key, value in pred.items()}
-        parts.append(_batch_arrays(batch, batch["feature/status_feature"], agent.config))
+        parts.append(_batch_arrays(batch, batch["feature/status_feature"], batch["feature/lidar_feature"],
+                                   agent.config))
     return _candidate_set(tokens, parts)
 
 
@@ -87,7 +91,8 @@ def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, prog
     try:
         for features, _ in tqdm(DataLoader(dataset, batch_size=batch_size, shuffle=False), desc="candidates",
                                 unit="batch", disable=not progress):
-            parts.append(_batch_arrays(model(features), features["status_feature"], model.config))
+            parts.append(_batch_arrays(model(features), features["status_feature"], features["lidar_feature"],
+                                       model.config))
     finally:
         model.train(was_training)
     return _candidate_set(dataset.tokens, parts)
@@ -98,12 +103,10 @@ def score_candidates(candidates: CandidateSet, work: Path, metric_cache: str, sp
     """(N, K) EPDMS of every candidate: one trajectories file and one v2 evaluation folder per candidate index
     under ``work`` (a resume continues each folder's journal). A token the scorer marks invalid is an error."""
     from navsim_ext.evaluation import PDMBackend, TrajectoryFileSource, run_evaluation
-    from navsim_ext.synthetic.scene_breakdown import read_token_scores
 
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
-    n, k = candidates.scores.shape
-    epdms = np.full((n, k), np.nan)
+    k = candidates.scores.shape[1]
     for index in range(k):
         path = work / f"candidate_{index:02d}.npz"
         np.savez(path, tokens=np.asarray(candidates.tokens), poses=candidates.candidates[:, index],
@@ -113,13 +116,26 @@ def score_candidates(candidates: CandidateSet, work: Path, metric_cache: str, sp
                            output_dir=str(work / f"score_candidate_{index:02d}"), version="v2", split=split,
                            worker=worker, num_workers=num_workers, resume=resume, backend=PDMBackend("v2"),
                            show_progress=False)
-        per_token = read_token_scores(work / f"score_candidate_{index:02d}", metrics=("score",))
-        missing = [t for t in candidates.tokens if t not in per_token]
+    return candidate_metrics(work, candidates.tokens, k)[..., 0]
+
+
+def candidate_metrics(work: Path, tokens: Sequence[str], num_candidates: int,
+                      metrics: Sequence[str] = ("score",)) -> np.ndarray:
+    """(N, K, M) values of ``metrics`` (per-token CSV columns, e.g. ``score`` = EPDMS and
+    :data:`pie_agent.candidate_scorer.SUBSCORE_NAMES`) of candidates :func:`score_candidates` has scored under
+    ``work``; NaN where a metric does not apply. A token the scorer marks invalid is an error."""
+    from navsim_ext.synthetic.scene_breakdown import read_token_scores
+
+    values = np.full((len(tokens), num_candidates, len(metrics)), np.nan)
+    for index in range(num_candidates):
+        folder = Path(work) / f"score_candidate_{index:02d}"
+        per_token = read_token_scores(folder, metrics=tuple(metrics))
+        missing = [t for t in tokens if t not in per_token]
         if missing:
-            raise ValueError(f"score_candidates: candidate {index}: {len(missing)} token(s) not validly scored, "
-                             f"e.g. {missing[0]} (see {work / f'score_candidate_{index:02d}'})")
-        epdms[:, index] = [per_token[t]["score"] for t in candidates.tokens]
-    return epdms
+            raise ValueError(f"candidate {index}: {len(missing)} token(s) not validly scored, "
+                             f"e.g. {missing[0]} (see {folder})")
+        values[:, index] = [[per_token[t][m] for m in metrics] for t in tokens]
+    return values
 
 
 Rule = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (scores (N, K), off (N, K)) -> chosen index (N,)
@@ -166,4 +182,5 @@ def selection_report(epdms: np.ndarray, scores: np.ndarray, off: np.ndarray,
     return report
 
 
-__all__ = ["CandidateSet", "collect_candidates", "collect_from_cache", "score_candidates", "selection_report", "RULES"]
+__all__ = ["CandidateSet", "collect_candidates", "collect_from_cache", "score_candidates", "candidate_metrics",
+           "selection_report", "RULES"]

@@ -23,12 +23,21 @@ def _prediction(agent_xy=(30.0, 0.0), agent_logit=5.0, agent_velocity=(0.0, 0.0)
             "agent_velocities": torch.tensor([[agent_velocity]])}
 
 
+def _lidar(*cells):
+    """(1, 1, 64, 64) histogram over [-32, 32] m (1 m cells), returns in the given (row, column) cells only."""
+    lidar = torch.zeros(1, 1, 64, 64)
+    for row, column in cells:
+        lidar[0, 0, row, column] = 0.2
+    return lidar
+
+
 def _status(speed):
     return torch.tensor([[0.0, 1.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0]])
 
 
 def test_candidate_features_by_hand():
-    features = candidate_features(_prediction(), _status(5.0), bev_radius=32.0)
+    # one return at x = 12.5 m, y = 0.5 m (row 44, column 32): on the moving candidate's path, 2.5 m past its x = 10
+    features = candidate_features(_prediction(), _status(5.0), _lidar((44, 32)), bev_radius=32.0)
     assert features.shape == (1, 2, len(FEATURE_NAMES))
     f = {name: features[0, :, i] for i, name in enumerate(FEATURE_NAMES)}
     assert f["score_minus_best"].tolist() == [0.0, -1.5]
@@ -47,16 +56,26 @@ def test_candidate_features_by_hand():
     assert f["drivable_3"].tolist() == pytest.approx([1.0, 1.0])  # road under the pose; at the origin: not judged
     assert f["x_7"].tolist() == pytest.approx([0.5, 0.0]) and f["vx"].tolist() == pytest.approx([0.5, 0.5])
     assert f["command_straight"].tolist() == [1.0, 1.0]
+    # pose 3 (x = 10 m) covers x 8.87-14.05 m: the return is under the car; its nearest footprint-grid point is
+    # (10 + 1.461 + 1.294, 0) = (12.76, 0), 0.56 m from the cell centre (the map is sampled bilinearly: roughly)
+    assert f["lidar_3"][0].item() * 10.0 == pytest.approx(float(np.hypot(12.76 - 12.5, 0.5)), abs=0.3)
+    assert f["lidar_3"][1].item() * 10.0 > 7.0  # standing still at the origin: its front is 8.5 m short of it
+    assert f["lidar_blocked_steps"][0].item() > 0 and f["lidar_blocked_steps"][1].item() == 0
+    assert f["lidar_min_clearance"][0].item() < f["lidar_min_clearance"][1].item()
+    free = candidate_features(_prediction(), _status(5.0), _lidar(), bev_radius=32.0)  # no return at all
+    assert free[0, :, FEATURE_NAMES.index("lidar_min_clearance")].tolist() == pytest.approx([1.0, 1.0])
     with pytest.raises(ValueError, match="poses"):
-        candidate_features({**_prediction(), "trajectory_candidates": torch.zeros(1, 2, 6, 3)}, _status(5.0), 32.0)
+        candidate_features({**_prediction(), "trajectory_candidates": torch.zeros(1, 2, 6, 3)}, _status(5.0),
+                           _lidar(), 32.0)
 
 
 def test_agent_clearance_uses_predicted_velocity_and_confidence():
-    oncoming = candidate_features(_prediction(agent_xy=(40.0, 0.0), agent_velocity=(-5.0, 0.0)), _status(5.0), 32.0)
+    oncoming = candidate_features(_prediction(agent_xy=(40.0, 0.0), agent_velocity=(-5.0, 0.0)), _status(5.0),
+                                  _lidar(), 32.0)
     index = FEATURE_NAMES.index("overlap_steps")
     assert oncoming[0, 0, index] > 0  # meets the moving candidate head-on
     ignored = candidate_features(_prediction(agent_xy=(40.0, 0.0), agent_logit=-5.0, agent_velocity=(-5.0, 0.0)),
-                                 _status(5.0), 32.0)
+                                 _status(5.0), _lidar(), 32.0)
     assert ignored[0, 0, index] == 0 and ignored[0, 0, FEATURE_NAMES.index("min_clearance")] == pytest.approx(2.0)
 
 
@@ -80,6 +99,44 @@ def test_fit_scorer_learns_a_rule_hidden_in_one_feature():
         fit_scorer(np.full_like(features, np.nan), epdms)
 
 
+def test_composed_epdms_follows_the_v2_formula():
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, composed_epdms
+
+    perfect = torch.ones(len(SUBSCORE_NAMES))
+    assert composed_epdms(perfect).item() == pytest.approx(1.0)
+    values = dict(zip(SUBSCORE_NAMES, perfect.tolist()))
+    values.update(driving_direction_compliance=0.5, ego_progress=0.6, history_comfort=0.0)
+    by_hand = 0.5 * (5 * 0.6 + 5 * 1.0 + 2 * 1.0 + 2 * 0.0 + 2 * 1.0) / 16  # EC taken as 1
+    assert composed_epdms(torch.tensor([values[n] for n in SUBSCORE_NAMES])).item() == pytest.approx(by_hand)
+    values["no_at_fault_collisions"] = 0.0
+    assert composed_epdms(torch.tensor([values[n] for n in SUBSCORE_NAMES])).item() == 0.0
+
+
+def test_subscore_heads_learn_which_candidate_collides():
+    """EPDMS here is zeroed by a collision that only feature 2 reveals; the sub-score heads must learn NC from it."""
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, subscore_loss
+
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(300, 6, 4)).astype(np.float32)
+    subscores = np.ones((300, 6, len(SUBSCORE_NAMES)), dtype=np.float32)
+    collides = features[..., 2] > 0.3
+    subscores[..., SUBSCORE_NAMES.index("no_at_fault_collisions")] = np.where(collides, 0.0, 1.0)
+    subscores[..., SUBSCORE_NAMES.index("lane_keeping")] = np.nan  # does not apply: must not break the loss
+    epdms = np.where(collides, 0.0, 1.0).astype(np.float32)
+    for selection in ("subscores", "sum"):
+        fit = fit_scorer(features, epdms, subscores=subscores, selection=selection, epochs=150, seed=0)
+        assert fit.scorer.selection == selection
+        assert epdms[np.arange(300), choose(fit.scorer, features)].mean() > 0.9
+        _, logits = fit.scorer.outputs(torch.from_numpy(features))
+        nc = logits[..., SUBSCORE_NAMES.index("no_at_fault_collisions")].sigmoid().detach().numpy()
+        assert ((nc < 0.5) == collides).mean() > 0.9  # the NC head itself is right, not only the ranking
+    assert torch.isfinite(subscore_loss(torch.zeros(2, 3), torch.full((2, 3), float("nan"))))
+    with pytest.raises(ValueError, match="subscores"):
+        fit_scorer(features, epdms, subscores=subscores[..., :3])
+    with pytest.raises(ValueError, match="selection"):
+        fit_scorer(features, epdms, selection="subscores")  # nothing to compose without the heads
+
+
 def test_scorer_file_round_trip_and_refusals(tmp_path):
     from pie_agent.candidate_scorer import CandidateScorer, load_scorer, save_scorer
 
@@ -89,6 +146,9 @@ def test_scorer_file_round_trip_and_refusals(tmp_path):
     loaded = load_scorer(path)
     x = torch.randn(2, 5, len(FEATURE_NAMES))
     assert torch.equal(loaded(x), scorer.eval()(x))
+    with_heads = CandidateScorer(len(FEATURE_NAMES), hidden=16, num_subscores=8, selection="sum")
+    loaded = load_scorer(save_scorer(with_heads, tmp_path / "h.pt"))
+    assert loaded.selection == "sum" and torch.equal(loaded(x), with_heads.eval()(x))
     saved = torch.load(path, weights_only=False)
     saved["feature_names"] = saved["feature_names"][:-1]
     torch.save(saved, tmp_path / "old.pt")
@@ -124,7 +184,8 @@ def test_pie_model_reranks_with_a_scorer_file_at_inference_only(tmp_path):
         torch.manual_seed(1)
         pred = model(features)
     expected = model._candidate_scorer(candidate_features(
-        {k: v for k, v in pred.items()}, features["status_feature"], model.config.bev_radius)).argmax(dim=-1)
+        {k: v for k, v in pred.items()}, features["status_feature"], features["lidar_feature"],
+        model.config.bev_radius)).argmax(dim=-1)
     assert torch.equal(pred["trajectory_mode"], expected) and "trajectory_mode_unchecked" in pred
     assert torch.equal(pred["trajectory"], pred["trajectory_candidates"][torch.arange(2), expected])
     model.train()

@@ -66,6 +66,16 @@ def test_score_candidates_scores_each_index_and_resumes(eval_world, tmp_path):
     assert (epdms[:, 0] > 0.5).all()  # the human's own trajectory scores well
     again = score_candidates(found, tmp_path / "c", eval_world["metric_cache"], eval_world["split"], resume=True)
     assert np.array_equal(again, epdms)
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
+    from pie_agent.candidate_selection import candidate_metrics
+
+    subscores = candidate_metrics(tmp_path / "c", tokens, 2, ("score",) + SUBSCORE_NAMES)
+    assert subscores.shape == (len(tokens), 2, 1 + len(SUBSCORE_NAMES))
+    assert np.array_equal(subscores[..., 0], epdms)
+    dac = subscores[..., 1 + SUBSCORE_NAMES.index("drivable_area_compliance")]
+    assert (dac[:, 1] == 0.0).all() and (dac[:, 0] == 1.0).all()  # the sideways one is what leaves the road
+    with pytest.raises(ValueError, match="not validly scored"):
+        candidate_metrics(tmp_path / "c", tokens + ["not_a_token"], 2)
 
 
 def test_collect_candidates_of_a_tiny_agent(monkeypatch):

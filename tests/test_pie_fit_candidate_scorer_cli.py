@@ -52,6 +52,11 @@ def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
     model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(out), inference_start_timestep=0))
     assert model._candidate_scorer is not None
     assert main(args) == 0  # a rerun resumes the finished journals
+    capsys.readouterr()
+    assert main([*args[:-1], str(caches / "heads.pt"), "--subscores"]) == 0  # same journals, sub-score heads too
+    assert json.loads(capsys.readouterr().out)["selection"] == "sum"
+    saved = torch.load(caches / "heads.pt", weights_only=True)
+    assert saved["selection"] == "sum" and len(saved["subscore_names"]) == 8
 
 
 def test_fit_cli_refuses_bad_input(caches, tmp_path):
@@ -59,6 +64,8 @@ def test_fit_cli_refuses_bad_input(caches, tmp_path):
 
     base = ["--checkpoint", str(caches / "pie.pt"), "--preset", "tiny", "--feature-cache", str(caches / "features"),
             "--work", str(tmp_path / "w"), "--out", str(tmp_path / "s.pt")]
+    with pytest.raises(SystemExit, match="add --subscores"):
+        main([*base, "--metric-cache", str(caches / "metric"), "--selection", "subscores"])
     with pytest.raises(SystemExit, match="at least 2"):
         main([*base, "--metric-cache", str(caches / "metric"), "--scenes", "1"])
     (tmp_path / "empty_metric").mkdir()

@@ -4,7 +4,8 @@ Needs a trained PIE checkpoint, its feature cache (``pie-navsim-cache`` / NAVSIM
 the training scenes) and a v2 metric cache of (some of) those scenes (``pie-navsim-metric-caching`` or NAVSIM's
 ``run_metric_caching.py``). Every candidate of up to ``--scenes`` cached scenes is scored with our PDM scorer,
 the re-ranker is fitted on the scores and written to ``--out``; use it with
-``+agent.config.candidate_scorer_path=<out>`` (and the same ``inference_start_timestep``).
+``+agent.config.candidate_scorer_path=<out>`` (and the same ``inference_start_timestep``). ``--subscores`` also
+fits heads for the EPDMS sub-scores and ranks by them and the listwise logit together.
 
     python -m pie_agent.cli.fit_candidate_scorer --checkpoint exp/pie/checkpoints/last.ckpt \
         --feature-cache exp/training_cache --metric-cache exp/metric_cache_train --inference-start 0 \
@@ -22,6 +23,8 @@ from typing import List, Optional
 
 import numpy as np
 import torch
+
+from pie_agent.candidate_scorer import SELECTIONS
 
 
 class _TokenSubset(torch.utils.data.Dataset):
@@ -50,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="PIEConfig.inference_start_timestep the re-ranker is fitted for (default: the config's)")
     parser.add_argument("--scenes", type=int, default=1000, help="at most this many scenes (spread over the cache)")
     parser.add_argument("--temperature", type=float, default=0.5, help="listwise target softmax(EPDMS / T)")
+    parser.add_argument("--subscores", action="store_true",
+                        help="also fit the sub-score heads (NC, DAC, DDC, TLC, EP, TTC, LK, HC; binary cross-entropy)")
+    parser.add_argument("--selection", choices=SELECTIONS, default=None,
+                        help="what ranks the candidates: listwise logit, composed sub-scores, or both added "
+                             "(default: sum with --subscores, else listwise)")
     parser.add_argument("--epochs", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="scoring processes (1 = sequential)")
@@ -63,12 +71,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     from navsim_ext.evaluation.backend import PDMBackend
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.agent import PIEAgent
-    from pie_agent.candidate_scorer import fit_scorer, save_scorer
-    from pie_agent.candidate_selection import collect_from_cache, score_candidates
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_scorer, save_scorer
+    from pie_agent.candidate_selection import candidate_metrics, collect_from_cache, score_candidates
     from pie_agent.cli.visualize import choose_config
 
     if args.scenes < 2:
         raise SystemExit(f"--scenes {args.scenes}: need at least 2 scenes to fit and hold out")
+    selection = args.selection or ("sum" if args.subscores else "listwise")
+    if selection != "listwise" and not args.subscores:
+        raise SystemExit(f"--selection {selection} ranks by predicted sub-scores: add --subscores")
     values = choose_config(args)
     if args.inference_start is not None:
         values["inference_start_timestep"] = args.inference_start
@@ -87,14 +98,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     found = collect_from_cache(agent.model, _TokenSubset(cached, tokens), seed=args.seed)
     worker = "process" if args.workers > 1 else "sequential"
     epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)
-    fit = fit_scorer(found.features, epdms, epochs=args.epochs, temperature=args.temperature, seed=args.seed)
+    subscores = (candidate_metrics(Path(args.work), found.tokens, epdms.shape[1], SUBSCORE_NAMES)
+                 if args.subscores else None)
+    fit = fit_scorer(found.features, epdms, epochs=args.epochs, temperature=args.temperature, seed=args.seed,
+                     subscores=subscores, selection=selection)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_scorer(fit.scorer, args.out, inference_start_timestep=agent.config.inference_start_timestep,
                 scenes=len(tokens), checkpoint=str(args.checkpoint))
     rows = np.arange(len(epdms))
     summary = {"scenes": len(tokens), "head_epdms": round(100 * float(epdms[rows, found.scores.argmax(1)].mean()), 2),
                "oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2),
-               "held_out_pick_epdms": max(fit.history["val_pick_epdms"], default=None), "out": str(args.out)}
+               "held_out_pick_epdms": max(fit.history["val_pick_epdms"], default=None), "selection": selection,
+               "out": str(args.out)}
     print(json.dumps(summary, indent=2))
     return 0
 

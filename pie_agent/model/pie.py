@@ -137,10 +137,10 @@ class PIEModel(nn.Module):
         keyval = keyval + self.keyval_embedding.weight.unsqueeze(0)
         queries = self.query_embedding.weight.unsqueeze(0).expand(b, -1, -1)
         decoded = self.decoder(queries, keyval)
-        return self._heads(decoded, keyval, bev_feature, status)
+        return self._heads(decoded, keyval, bev_feature, status, lidar)
 
     def _heads(self, decoded: Dict[str, torch.Tensor], keyval: torch.Tensor, bev_feature: torch.Tensor,
-               status: torch.Tensor) -> Dict[str, torch.Tensor]:
+               status: torch.Tensor, lidar: torch.Tensor) -> Dict[str, torch.Tensor]:
         """Decoder outputs -> perception, velocity, action and trajectory predictions (the prediction dict)."""
         c = self.config
         out, n_plan = decoded["output"], self.num_planning_queries
@@ -169,7 +169,7 @@ class PIEModel(nn.Module):
             if c.drivable_check and not self.training:
                 self._check_drivable(pred)
             if self._candidate_scorer is not None and not self.training:
-                self._rerank(pred, status)
+                self._rerank(pred, status, lidar)
             pred["anchors"] = anchors
             pred["anchor_set"] = action_index
         else:
@@ -179,12 +179,13 @@ class PIEModel(nn.Module):
             else status.new_zeros(())
         return pred
 
-    def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor) -> None:
+    def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor) -> None:
         """Re-pick ``trajectory`` / ``trajectory_mode`` by the learned candidate scorer (not in the paper); the
         head's own pick stays as ``trajectory_mode_unchecked``."""
         from pie_agent.candidate_scorer import candidate_features
 
-        features = candidate_features(pred, status, self.config.bev_radius, self.config.drivable_check_threshold)
+        features = candidate_features(pred, status, lidar, self.config.bev_radius,
+                                      self.config.drivable_check_threshold)
         with torch.no_grad():
             mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
         rows = torch.arange(len(mode), device=mode.device)

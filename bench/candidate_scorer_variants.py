@@ -1,0 +1,200 @@
+"""Which way of fitting PIE's candidate re-ranker picks best? Refits on an existing ``bench/learning.py
+--candidate-oracle`` work folder, no rescoring.
+
+The learning benchmark scores every candidate of ``--scorer-scenes`` training scenes and of the test scenes and
+fits one re-ranker (:mod:`pie_agent.candidate_scorer`). This script reads those scored sets back (the
+``training_set.npz`` / ``test_set.npz`` the step writes, or - for a folder written before it did - the network's
+features recomputed from the checkpoint and the sub-scores read from the per-candidate evaluation folders) and
+compares fitting variants: listwise temperature, sub-score heads and what ranks (``selection``), width. Each
+variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
+over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
+and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
+at).
+
+    python bench/candidate_scorer_variants.py --work /work/learn9 --label t0
+
+Prints a table and writes ``bench/results/candidate_scorer_variants.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+VARIANTS: Dict[str, Dict[str, Any]] = {  # name -> fit_scorer keyword arguments; "listwise_t0.5" is the default fit
+    "listwise_t0.5_no_lidar": {"without": "lidar"},  # session 8's 62 features: what the LiDAR clearance adds
+    "listwise_t0.5": {},
+    "listwise_t1": {"temperature": 1.0},
+    "listwise_t2": {"temperature": 2.0},
+    "listwise_t0.5_h128": {"hidden": 128},
+    "subscores_rank_listwise": {"subscores": True, "selection": "listwise"},
+    "subscores_rank_composed": {"subscores": True, "selection": "subscores"},
+    "subscores_rank_sum": {"subscores": True, "selection": "sum"},
+    "subscores_rank_sum_w3": {"subscores": True, "selection": "sum", "subscore_weight": 3.0},
+    "subscores_rank_sum_t1": {"subscores": True, "selection": "sum", "temperature": 1.0},
+}
+DEFAULT = "listwise_t0.5"
+
+
+def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
+    """{"train": ..., "test": ...} each with features (N, K, F), epdms (N, K), subscores (N, K, M), scores (N, K)."""
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+
+    sets = {}
+    for name, folder, file in (("train", work / "runs" / f"candidates_{label}_train", "training_set.npz"),
+                               ("test", work / "runs" / f"candidates_{label}", "test_set.npz")):
+        if (folder / file).is_file():
+            with np.load(folder / file) as saved:
+                sets[name] = {key: saved[key] for key in saved.files}
+    if len(sets) == 2 and all(s["features"].shape[-1] == len(FEATURE_NAMES) for s in sets.values()):
+        return sets  # kept by the step with this version's feature layout
+    return recompute_sets(work, label, checkpoint, preset)
+
+
+def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
+    """The sets of a work folder the step wrote before it kept them: features recomputed from the checkpoint (the
+    candidates must come out as the scored ones: checked), EPDMS and sub-scores read from the evaluation folders."""
+    from hydra.utils import instantiate
+
+    from navsim_ext.compat import SceneLoader
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
+    from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache
+    from pie_agent.cli.fit_candidate_scorer import _TokenSubset
+    from pie_agent.pipeline import TRAINED, split_filter
+
+    runs, world = work / "runs", work / "world"
+    agent = PIEAgent(config={"preset": preset, "anchor_path": str(runs / "anchors.npz"),
+                             "inference_start_timestep": int(label.lstrip("t"))}, checkpoint_path=checkpoint)
+    agent.initialize()
+    sets = {}
+    for name, folder in (("train", runs / f"candidates_{label}_train"), ("test", runs / f"candidates_{label}")):
+        with np.load(folder / "candidate_00.npz") as saved:
+            tokens = [str(t) for t in saved["tokens"]]
+        k = len(list(folder.glob("candidate_[0-9][0-9].npz")))
+        if name == "train":
+            cache = CacheOnlyDataset(runs / f"cache_{TRAINED['pie']}", agent.get_feature_builders(), [],
+                                     show_progress=False)
+            found = collect_from_cache(agent.model, _TokenSubset(cache, tokens), seed=0)
+        else:
+            loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
+                                 instantiate(split_filter(world, "test")), sensor_config=agent.get_sensor_config())
+            found = collect_candidates(agent, loader, tokens, seed=0)
+        for index in range(k):
+            with np.load(folder / f"candidate_{index:02d}.npz") as saved:
+                if not np.allclose(saved["poses"], found.candidates[:, index], atol=1e-4):
+                    raise ValueError(f"{folder}: candidate {index} recomputed from {checkpoint} differs from the "
+                                     "scored one: not the checkpoint (or inference) this folder was scored with")
+        metrics = candidate_metrics(folder, tokens, k, ("score",) + SUBSCORE_NAMES)
+        sets[name] = {"tokens": np.asarray(tokens), "features": found.features, "scores": found.scores,
+                      "epdms": metrics[..., 0], "subscores": metrics[..., 1:]}
+    return sets
+
+
+def columns(options: Dict[str, Any]) -> np.ndarray:
+    """Indices of the features a variant uses: all but those whose name starts with its ``without`` prefix."""
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+
+    prefix = options.get("without")
+    return np.array([i for i, name in enumerate(FEATURE_NAMES) if not (prefix and name.startswith(prefix))])
+
+
+def fit(data: Dict[str, np.ndarray], rows: np.ndarray, options: Dict[str, Any], seed: int):
+    from pie_agent.candidate_scorer import fit_scorer
+
+    options = dict(options)
+    subscores = data["subscores"][rows] if options.pop("subscores", False) else None
+    features = data["features"][rows][..., columns(options)]
+    options.pop("without", None)
+    return fit_scorer(features, data["epdms"][rows], seed=seed, subscores=subscores, **options).scorer
+
+
+def evaluate(args) -> Dict[str, Any]:
+    import torch
+
+    from navsim_ext.evaluation.compare import paired_score_difference
+    from pie_agent.candidate_scorer import choose
+
+    torch.set_num_threads(args.threads)
+    checkpoint = args.checkpoint or str(Path(args.work) / "runs" / "pie_agent_small" / "run" / "checkpoints" /
+                                        "last.ckpt")
+    sets = load_sets(Path(args.work), args.label, checkpoint, args.preset)
+    train, test = sets["train"], sets["test"]
+    tokens = [str(t) for t in test["tokens"]]
+    rows_test = np.arange(len(tokens))
+    head = test["epdms"][rows_test, test["scores"].argmax(axis=1)]
+    folds = np.array_split(np.random.default_rng(0).permutation(len(train["epdms"])), args.folds)
+    results: Dict[str, Any] = {}
+    first_picks: Dict[str, np.ndarray] = {}
+    for name, options in VARIANTS.items():
+        start = time.perf_counter()
+        test_scores, cv_scores = [], []
+        for seed in range(args.seeds):
+            scorer = fit(train, np.arange(len(train["epdms"])), options, seed)
+            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options)])]
+            test_scores.append(100 * float(picked.mean()))
+            if seed == 0:
+                first_picks[name] = picked
+            held = []
+            for fold in folds:
+                rest = np.setdiff1d(np.arange(len(train["epdms"])), fold)
+                chosen = choose(fit(train, rest, options, seed), train["features"][fold][..., columns(options)])
+                held.append(train["epdms"][fold, chosen])
+            cv_scores.append(100 * float(np.concatenate(held).mean()))
+        results[name] = {"options": options, "test_epdms_mean": round(float(np.mean(test_scores)), 2),
+                         "test_epdms_per_seed": [round(v, 2) for v in test_scores],
+                         "train_cv_epdms_mean": round(float(np.mean(cv_scores)), 2),
+                         "train_cv_epdms_per_seed": [round(v, 2) for v in cv_scores],
+                         "minus_head_seed0": paired_score_difference(dict(zip(tokens, first_picks[name])),
+                                                                     dict(zip(tokens, head)), seed=0),
+                         "seconds": round(time.perf_counter() - start, 1)}
+        print(f"{name:28s} test {results[name]['test_epdms_mean']:6.2f}  cv {results[name]['train_cv_epdms_mean']:6.2f}"
+              f"  ({results[name]['seconds']:.0f} s)", flush=True)
+    for name in VARIANTS:
+        results[name]["minus_default_seed0"] = paired_score_difference(
+            dict(zip(tokens, first_picks[name])), dict(zip(tokens, first_picks[DEFAULT])), seed=0)
+    return {"benchmark": "candidate_scorer_variants", "machine": {"python": platform.python_version(),
+                                                                 "processor": platform.processor(),
+                                                                 "torch_threads": args.threads},
+            "work": str(args.work), "label": args.label, "checkpoint": checkpoint,
+            "train_scenes": int(len(train["epdms"])), "test_scenes": len(tokens),
+            "candidates": int(test["epdms"].shape[1]), "seeds": args.seeds, "folds": args.folds,
+            "test_head_epdms": round(100 * float(head.mean()), 2),
+            "test_oracle_epdms": round(100 * float(test["epdms"].max(axis=1).mean()), 2),
+            "train_head_epdms": round(100 * float(train["epdms"][np.arange(len(train["epdms"])),
+                                                                 train["scores"].argmax(axis=1)].mean()), 2),
+            "train_oracle_epdms": round(100 * float(train["epdms"].max(axis=1).mean()), 2),
+            "variants": results}
+
+
+def main(argv: List[str] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run")
+    parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
+    parser.add_argument("--checkpoint", default=None, help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "candidate_scorer_variants.json"))
+    args = parser.parse_args(argv)
+    if args.seeds < 1 or args.folds < 2:
+        raise SystemExit(f"--seeds {args.seeds} / --folds {args.folds}: need at least 1 seed and 2 folds")
+    result = evaluate(args)
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    print(f"head {result['test_head_epdms']}  oracle {result['test_oracle_epdms']}  -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
