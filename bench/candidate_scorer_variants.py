@@ -61,8 +61,9 @@ def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str,
 
 
 def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
-    """The sets of a work folder the step wrote before it kept them: features recomputed from the checkpoint (the
-    candidates must come out as the scored ones: checked), EPDMS and sub-scores read from the evaluation folders."""
+    """The sets of a work folder the step wrote before it kept them (or with another feature layout): features
+    recomputed from the checkpoint (the candidates must come out as the scored ones: checked), EPDMS and sub-scores
+    read from the evaluation folders; written as the step's ``training_set.npz`` / ``test_set.npz``."""
     from hydra.utils import instantiate
 
     from navsim_ext.compat import SceneLoader
@@ -72,6 +73,7 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache
     from pie_agent.cli.fit_candidate_scorer import _TokenSubset
     from pie_agent.pipeline import TRAINED, split_filter
+    from pie_agent.pipeline_selection import save_set
 
     runs, world = work / "runs", work / "world"
     agent = PIEAgent(config={"preset": preset, "anchor_path": str(runs / "anchors.npz"),
@@ -96,8 +98,10 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
                     raise ValueError(f"{folder}: candidate {index} recomputed from {checkpoint} differs from the "
                                      "scored one: not the checkpoint (or inference) this folder was scored with")
         metrics = candidate_metrics(folder, tokens, k, ("score",) + SUBSCORE_NAMES)
-        sets[name] = {"tokens": np.asarray(tokens), "features": found.features, "scores": found.scores,
-                      "epdms": metrics[..., 0], "subscores": metrics[..., 1:]}
+        save_set(folder / ("training_set.npz" if name == "train" else "test_set.npz"), found, metrics[..., 0],
+                 metrics[..., 1:])  # what the step writes now: the next run loads it
+        with np.load(folder / ("training_set.npz" if name == "train" else "test_set.npz")) as saved:
+            sets[name] = {key: saved[key] for key in saved.files}
     return sets
 
 
