@@ -31,7 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 VARIANTS: Dict[str, Dict[str, Any]] = {  # name -> fit_scorer keyword arguments; "listwise_t0.5" is the default fit
-    "listwise_t0.5_no_lidar": {"without": "lidar"},  # session 8's 62 features: what the LiDAR clearance adds
+    "listwise_t0.5_no_lidar": {"without": "lidar"},  # what the LiDAR clearance adds
+    "listwise_t0.5_no_edge": {"without": "edge"},  # what the margin to the predicted road edge adds
     "listwise_t0.5": {},
     "listwise_t1": {"temperature": 1.0},
     "listwise_t2": {"temperature": 2.0},
@@ -185,7 +186,8 @@ def main(argv: List[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run")
     parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
-    parser.add_argument("--checkpoint", default=None, help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
+    parser.add_argument("--checkpoint", default=None,
+                        help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
     parser.add_argument("--preset", default="small")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--folds", type=int, default=5)

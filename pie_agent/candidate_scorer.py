@@ -3,10 +3,11 @@
 PIE's diffusion head proposes K candidates and its classifier, trained to find the one nearest the expert, picks
 one. :mod:`pie_agent.candidate_selection` shows that the best of the K would score far higher than the pick. This
 module learns to pick by the *driving score* instead: each candidate gets a few features computed from the
-network's own outputs and inputs only (head score, the BEV head's drivable check, progress, speed / acceleration /
-jerk / yaw rate against the ego status, clearance to the predicted agents moved at their predicted velocity and to
-the current LiDAR returns, :mod:`pie_agent.lidar_clearance`), and a small MLP is trained on training scenes, where
-every candidate was scored by the PDM scorer, with a listwise loss: cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
+network's own outputs and inputs only (head score, the BEV head's drivable check and the margin to its road edge,
+progress, speed / acceleration / jerk / yaw rate against the ego status, clearance to the predicted agents moved at
+their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar_clearance`), and a small MLP is
+trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise loss:
+cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
 same MLP also predicts each EPDMS sub-score (:data:`SUBSCORE_NAMES`, binary cross-entropy; Hydra-MDP's targets),
 and may rank by the EPDMS those predictions compose to (:func:`composed_epdms`). At inference it needs no
 privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
@@ -22,15 +23,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from navsim_ext.pdm.config import PDMScorerConfig
-from pie_agent.lidar_clearance import CLEARANCE_CAP, lidar_clearance
-from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_probability, off_drivable_counts,
-                                           sample_bev)
+from pie_agent.lidar_clearance import CLEARANCE_CAP, footprint_grid, lidar_clearance
+from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_margin, drivable_probability,
+                                           off_drivable_counts, sample_bev)
 
 SUMMARY_NAMES = ("score", "score_minus_best", "off_drivable", "progress", "progress_vs_best", "speed_jump",
                  "max_accel", "max_jerk", "max_yaw_rate", "final_lateral", "min_clearance", "overlap_steps",
-                 "distance_to_best", "agreement", "lidar_min_clearance", "lidar_blocked_steps")
+                 "distance_to_best", "agreement", "lidar_min_clearance", "lidar_blocked_steps", "edge_min_margin")
 NUM_POSES = 8
-PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable", "clearance", "lidar")
+PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable", "clearance", "lidar", "edge")
                       for i in range(NUM_POSES))
 STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_unknown", "vx", "vy", "ax", "ay")
 FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
@@ -41,6 +42,7 @@ SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving
                   "history_comfort")
 SELECTIONS = ("listwise", "subscores", "sum")
 DT = 0.5  # seconds between the candidates' poses (NAVSIM: 8 poses over 4 s)
+EDGE_CAP = 5.0  # metres: margins to the predicted road edge beyond this are all "far"
 LIDAR_BLOCKED = 1.0  # metres from the footprint grid to a LiDAR return: a blocked pose (grid spacing ~1.2 m)
 EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
 
@@ -74,6 +76,8 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     per_pose_clearance = _agent_clearance(poses, pred, agent_threshold)  # (B, K, P)
     clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
     to_returns = lidar_clearance(lidar, poses, bev_radius)  # (B, K, P) metres, at most CLEARANCE_CAP
+    edge = drivable_margin(pred["bev_semantic_map"], footprint_grid(poses).reshape(b, -1, 2), bev_radius, threshold,
+                           EDGE_CAP).reshape(b, k, p, -1).amin(dim=-1)  # (B, K, P) metres to the predicted road edge
     # agreement with the other modes: mean waypoint distance to the best-scoring one and to all, weighted by score
     spread = (poses[:, :, None, :, :2] - poses[:, None, :, :, :2]).norm(dim=-1).mean(dim=-1)  # (B, K, K)
     best = scores.argmax(dim=-1)
@@ -84,12 +88,13 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
                (speed[..., 0] - ego_speed[..., 0]) / 5.0, accel.abs().amax(dim=-1) / 5.0,
                jerk.abs().amax(dim=-1) / 10.0, yaw_rate.abs().amax(dim=-1), poses[..., -1, 1] / 10.0,
                clearance.clamp(-5.0, 20.0) / 10.0, overlaps / p, to_best / 10.0, agreement / 10.0,
-               to_returns.amin(dim=-1) / CLEARANCE_CAP, (to_returns < LIDAR_BLOCKED).float().sum(dim=-1) / p]
+               to_returns.amin(dim=-1) / CLEARANCE_CAP, (to_returns < LIDAR_BLOCKED).float().sum(dim=-1) / p,
+               edge.amin(dim=-1) / EDGE_CAP]
     drivable, inside = sample_bev(drivable_probability(pred["bev_semantic_map"]), poses[..., :2].reshape(b, k * p, 2),
                                   bev_radius)
     drivable = torch.where(inside, drivable, torch.ones_like(drivable)).reshape(b, k, p)  # unknown: not held against
     profile = [poses[..., 0] / 40.0, poses[..., 1] / 10.0, poses[..., 2], drivable,
-               per_pose_clearance.clamp(-5.0, 20.0) / 10.0, to_returns / CLEARANCE_CAP]
+               per_pose_clearance.clamp(-5.0, 20.0) / 10.0, to_returns / CLEARANCE_CAP, edge / EDGE_CAP]
     status = status.float()
     context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
     return torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()

@@ -62,6 +62,7 @@ def test_candidate_features_by_hand():
     assert f["lidar_3"][1].item() * 10.0 > 7.0  # standing still at the origin: its front is 8.5 m short of it
     assert f["lidar_blocked_steps"][0].item() > 0 and f["lidar_blocked_steps"][1].item() == 0
     assert f["lidar_min_clearance"][0].item() < f["lidar_min_clearance"][1].item()
+    assert f["edge_min_margin"].tolist() == pytest.approx([1.0, 1.0])  # all road: at the 5 m cap
     free = candidate_features(_prediction(), _status(5.0), _lidar(), bev_radius=32.0)  # no return at all
     assert free[0, :, FEATURE_NAMES.index("lidar_min_clearance")].tolist() == pytest.approx([1.0, 1.0])
     with pytest.raises(ValueError, match="poses"):

@@ -50,6 +50,21 @@ def test_off_drivable_counts_judge_only_points_inside_the_frame():
     assert off_drivable_counts(candidates, vehicle, radius).tolist() == [[0, 0, 0]]
 
 
+def test_drivable_margin_measures_to_the_predicted_road_edge():
+    from pie_agent.model.drivable_check import drivable_margin
+
+    bev = torch.full((1, 7, 16, 32), -10.0)  # 2 m x 2 m pixels: rows x in [0, 32), columns y in (-32, 32)
+    bev[0, ROAD] = 10.0
+    bev[0, ROAD, :, 21:] = -10.0  # nothing drivable from y = 10 m on (all classes equal: probability 3/7 < 0.5)
+    points = torch.tensor([[[10.0, 0.5], [10.0, 9.0], [10.0, 11.0], [-5.0, 11.0]]])
+    margin = drivable_margin(bev, points, bev_radius=32.0, cap=20.0)
+    # pixel centre to pixel centre: y = 1 -> 11 is 10 m, y = 9 -> 11 is 2 m, on the edge 0, behind the ego not judged
+    assert margin[0].tolist() == pytest.approx([10.0, 2.0, 0.0, 20.0])
+    assert drivable_margin(bev, points, 32.0, cap=5.0)[0, 0].item() == 5.0
+    bev[0, ROAD] = 10.0  # all road: every point is at the cap
+    assert (drivable_margin(bev, points, 32.0, cap=5.0) == 5.0).all()
+
+
 def test_select_on_drivable_prefers_the_fewest_off_then_the_score():
     scores = torch.tensor([[0.1, 0.9, 0.5, 0.4], [0.1, 0.9, 0.5, 0.4]])
     off = torch.tensor([[0, 3, 0, 1], [2, 2, 2, 2]])

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from typing import Sequence, Tuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.ndimage import distance_transform_edt
 
 from pie_agent.bev_semantic import CENTERLINE, ROAD, VEHICLE
 
@@ -61,6 +63,22 @@ def off_drivable_counts(candidates: torch.Tensor, bev_logits: torch.Tensor, bev_
     return ((probability < threshold) & inside).reshape(b, k, p * 5).sum(dim=-1)
 
 
+def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: float, threshold: float = 0.5,
+                    cap: float = 5.0) -> torch.Tensor:
+    """(B, C, H, W) logits and (B, M, 2) ego-frame points -> (B, M) metres from each point to the nearest pixel
+    whose drivable probability is below ``threshold`` (0 on such a pixel), at most ``cap``; ``cap`` outside the
+    BEV frame (not judged). A margin, where the off-drivable count is only a yes / no."""
+    off = (drivable_probability(bev_logits) < threshold).cpu().numpy()  # (B, H, W)
+    height, width = off.shape[1:]
+    spacing = (bev_radius / height, 2.0 * bev_radius / width)  # rows cover x in [0, r), columns y in (-r, r)
+    distance = np.full(off.shape, cap, dtype=np.float32)
+    for i, grid in enumerate(off):
+        if grid.any():  # distances to the nearest zero of the input: the off-drivable pixels are its zeros
+            distance[i] = np.minimum(distance_transform_edt(~grid, sampling=spacing), cap)
+    margin, inside = sample_bev(torch.from_numpy(distance).to(points.device), points, bev_radius)
+    return torch.where(inside, margin, torch.full_like(margin, cap))
+
+
 def select_on_drivable(scores: torch.Tensor, off_counts: torch.Tensor) -> torch.Tensor:
     """(B, K) scores and off-drivable counts -> (B,) index of the best-scoring candidate among the fewest-off ones."""
     fewest = off_counts == off_counts.min(dim=-1, keepdim=True).values
@@ -68,4 +86,4 @@ def select_on_drivable(scores: torch.Tensor, off_counts: torch.Tensor) -> torch.
 
 
 __all__ = ["DRIVABLE_CLASSES", "footprint_points", "drivable_probability", "sample_bev", "off_drivable_counts",
-           "select_on_drivable"]
+           "drivable_margin", "select_on_drivable"]
