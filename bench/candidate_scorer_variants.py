@@ -99,10 +99,8 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
                     raise ValueError(f"{folder}: candidate {index} recomputed from {checkpoint} differs from the "
                                      "scored one: not the checkpoint (or inference) this folder was scored with")
         metrics = candidate_metrics(folder, tokens, k, ("score",) + SUBSCORE_NAMES)
-        save_set(folder / ("training_set.npz" if name == "train" else "test_set.npz"), found, metrics[..., 0],
-                 metrics[..., 1:])  # what the step writes now: the next run loads it
-        with np.load(folder / ("training_set.npz" if name == "train" else "test_set.npz")) as saved:
-            sets[name] = {key: saved[key] for key in saved.files}
+        sets[name] = save_set(folder / ("training_set.npz" if name == "train" else "test_set.npz"), found,
+                              metrics[..., 0], metrics[..., 1:])  # what the step writes now: the next run loads it
     return sets
 
 

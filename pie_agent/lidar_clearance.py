@@ -9,12 +9,10 @@ time of each pose, and learns how far to trust it). Unlike the network's outputs
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.ndimage import distance_transform_edt
 
-from pie_agent.model.drivable_check import EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH
+from pie_agent.model.drivable_check import EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, capped_distance
 
 CLEARANCE_CAP = 10.0  # metres: farther than this counts as free (and outside the LiDAR frame)
 # a 5 x 3 grid over the footprint (1.3 m x 1.15 m apart): every point of it is within 0.86 m of a grid point, so a
@@ -40,11 +38,7 @@ def return_distance(lidar: torch.Tensor, bev_radius: float, cap: float = CLEARAN
         raise ValueError(f"return_distance: lidar of shape {tuple(lidar.shape)}, expected (B, 1, R, R)")
     occupied = (lidar[:, 0] > 0).cpu().numpy()
     cell = 2.0 * bev_radius / occupied.shape[-1]
-    distance = np.full(occupied.shape, cap, dtype=np.float32)
-    for i, grid in enumerate(occupied):
-        if grid.any():  # the transform measures to the nearest zero: the free cells are the non-zero input
-            distance[i] = np.minimum(distance_transform_edt(~grid) * cell, cap)
-    return torch.from_numpy(distance).to(lidar.device)
+    return torch.from_numpy(capped_distance(occupied, (cell, cell), cap)).to(lidar.device)
 
 
 def lidar_clearance(lidar: torch.Tensor, poses: torch.Tensor, bev_radius: float,

@@ -26,11 +26,14 @@ def training_split(cfg: PipelineConfig, tokens) -> Any:
     return SceneSplit(navsim_log_path=str(cfg.root / "navsim_logs" / "synthetic"), scene_filter=scene_filter)
 
 
-def save_set(path: Path, found, epdms: np.ndarray, subscores: np.ndarray) -> None:
+def save_set(path: Path, found, epdms: np.ndarray, subscores: np.ndarray) -> Dict[str, np.ndarray]:
     """One scored candidate set as ``.npz``: tokens, candidates, head scores, features (N, K, F), EPDMS (N, K) and
-    sub-scores (N, K, len(SUBSCORE_NAMES)) - what :func:`pie_agent.candidate_scorer.fit_scorer` takes."""
-    np.savez(path, tokens=np.asarray(found.tokens), candidates=found.candidates, scores=found.scores,
-             off_drivable=found.off_drivable, features=found.features, epdms=epdms, subscores=subscores)
+    sub-scores (N, K, len(SUBSCORE_NAMES)) - what :func:`pie_agent.candidate_scorer.fit_scorer` takes. Returns
+    the arrays written."""
+    arrays = {"tokens": np.asarray(found.tokens), "candidates": found.candidates, "scores": found.scores,
+              "off_drivable": found.off_drivable, "features": found.features, "epdms": epdms, "subscores": subscores}
+    np.savez(path, **arrays)
+    return arrays
 
 
 def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer_scenes: int,

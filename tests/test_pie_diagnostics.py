@@ -111,16 +111,21 @@ def test_agent_detection_without_matches_reports_none_and_refuses_empty_input():
         agent_detection(model, [])
 
 
+def _no_agents(config, n):
+    """Agent targets of ``n`` samples with no object in any box slot."""
+    return {"agent_states": torch.zeros(n, config.num_bounding_boxes, 5),
+            "agent_labels": torch.zeros(n, config.num_bounding_boxes, dtype=torch.bool),
+            "agent_velocities": torch.zeros(n, config.num_bounding_boxes, 2)}
+
+
 def test_agent_detection_runs_on_a_pie_model():
     config = PIEConfig.tiny()
     torch.manual_seed(0)
     model = PIEModel(config)
     batches = []
     for features, targets in _batches(config, 1):
-        gt = torch.zeros(3, config.num_bounding_boxes, 5)
-        gt[:, 0, :2] = torch.tensor([8.0, 1.0])
-        targets.update(agent_states=gt, agent_labels=torch.zeros(3, config.num_bounding_boxes, dtype=torch.bool),
-                       agent_velocities=torch.zeros(3, config.num_bounding_boxes, 2))
+        targets.update(_no_agents(config, 3))
+        targets["agent_states"][:, 0, :2] = torch.tensor([8.0, 1.0])
         targets["agent_labels"][:, 0] = True
         batches.append((features, targets))
     report = agent_detection(model, batches)
@@ -169,9 +174,7 @@ def test_diagnose_is_the_three_diagnostics_in_one_pass():
     model = PIEModel(config)
     batches = []
     for features, targets in _batches(config, 2):
-        targets.update(agent_states=torch.zeros(3, config.num_bounding_boxes, 5),
-                       agent_labels=torch.zeros(3, config.num_bounding_boxes, dtype=torch.bool),
-                       agent_velocities=torch.zeros(3, config.num_bounding_boxes, 2),
+        targets.update(**_no_agents(config, 3),
                        bev_semantic_map=torch.randint(0, config.num_bev_classes, (3, *config.bev_semantic_frame)))
         targets["agent_states"][:, 0, :2] = torch.tensor([6.0, -1.0])
         targets["agent_labels"][:, 0] = True

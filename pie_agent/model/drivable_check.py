@@ -63,6 +63,16 @@ def off_drivable_counts(candidates: torch.Tensor, bev_logits: torch.Tensor, bev_
     return ((probability < threshold) & inside).reshape(b, k, p * 5).sum(dim=-1)
 
 
+def capped_distance(targets: np.ndarray, spacing: Tuple[float, float], cap: float) -> np.ndarray:
+    """(B, H, W) bool -> (B, H, W) float32 metres from each pixel to the nearest True one (pixel ``spacing`` in
+    metres per row / column), at most ``cap``; ``cap`` everywhere in a frame without one."""
+    distance = np.full(targets.shape, cap, dtype=np.float32)
+    for i, grid in enumerate(targets):
+        if grid.any():  # the transform measures to the nearest zero of its input: the targets are its zeros
+            distance[i] = np.minimum(distance_transform_edt(~grid, sampling=spacing), cap)
+    return distance
+
+
 def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: float, threshold: float = 0.5,
                     cap: float = 5.0) -> torch.Tensor:
     """(B, C, H, W) logits and (B, M, 2) ego-frame points -> (B, M) metres from each point to the nearest pixel
@@ -71,10 +81,7 @@ def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: 
     off = (drivable_probability(bev_logits) < threshold).cpu().numpy()  # (B, H, W)
     height, width = off.shape[1:]
     spacing = (bev_radius / height, 2.0 * bev_radius / width)  # rows cover x in [0, r), columns y in (-r, r)
-    distance = np.full(off.shape, cap, dtype=np.float32)
-    for i, grid in enumerate(off):
-        if grid.any():  # distances to the nearest zero of the input: the off-drivable pixels are its zeros
-            distance[i] = np.minimum(distance_transform_edt(~grid, sampling=spacing), cap)
+    distance = capped_distance(off, spacing, cap)
     margin, inside = sample_bev(torch.from_numpy(distance).to(points.device), points, bev_radius)
     return torch.where(inside, margin, torch.full_like(margin, cap))
 
@@ -86,4 +93,4 @@ def select_on_drivable(scores: torch.Tensor, off_counts: torch.Tensor) -> torch.
 
 
 __all__ = ["DRIVABLE_CLASSES", "footprint_points", "drivable_probability", "sample_bev", "off_drivable_counts",
-           "drivable_margin", "select_on_drivable"]
+           "capped_distance", "drivable_margin", "select_on_drivable"]
