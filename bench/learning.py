@@ -106,13 +106,13 @@ def pie_rows(cfg, core: Dict[str, Any], variants: Dict[str, Dict[str, Any]], run
     from tqdm import tqdm
 
     from pie_agent.agent import PIEAgent
-    from pie_agent.pipeline import save_trajectories, score_files, test_loader
+    from pie_agent.pipeline import pie_agent_config, save_trajectories, score_files, test_loader
 
     def run(resume: bool) -> Dict[str, Any]:
         loader, files = None, {}
         for name, variant in variants.items():
             overrides = {k: v for k, v in variant.items() if k not in ("checkpoint", "weights")}
-            agent = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
+            agent = PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"], **overrides),
                              checkpoint_path=variant_checkpoint(cfg, core, name, variant))
             agent.initialize()
             loader = loader or test_loader(cfg, agent.get_sensor_config())
@@ -202,6 +202,7 @@ def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes
     from pie_agent.agent import PIEAgent
     from pie_agent.candidate_scorer import FEATURE_NAMES
     from pie_agent.config import PIEConfig
+    from pie_agent.pipeline import pie_agent_config
     from pie_agent.pipeline_selection import candidate_selection_step
 
     inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
@@ -209,8 +210,8 @@ def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes
     def run(resume: bool) -> Dict[str, Any]:
         agents = {}
         for label, start in inferences.items():
-            agents[label] = PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"],
-                                             "inference_start_timestep": start},
+            agents[label] = PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"],
+                                                             inference_start_timestep=start),
                                      checkpoint_path=core["training"]["pie"]["checkpoint"])
             agents[label].initialize()
         return candidate_selection_step(cfg, agents, scorer_scenes, resume)
@@ -249,7 +250,7 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.agent import PIEAgent
     from pie_agent.diagnostics import diagnose
-    from pie_agent.pipeline import TRAINED
+    from pie_agent.pipeline import TRAINED, pie_agent_config
     from pie_agent.pipeline_train import VAL_LOG_FRACTION
     from torch.utils.data import DataLoader
 
@@ -262,7 +263,7 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
 
     def run(resume: bool) -> Dict[str, Any]:
         cache = cfg.work / f"cache_{TRAINED['pie']}"
-        agents = {name: PIEAgent(config={"preset": cfg.pie_preset, "anchor_path": core["anchors"]["path"], **overrides},
+        agents = {name: PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"], **overrides),
                                  checkpoint_path=variant_checkpoint(cfg, core, name, variant), require_map=False)
                   for name, (overrides, variant) in models.items()}
         # Both checkpoints read the same cached features: scan the cache and split its logs once.

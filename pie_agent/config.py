@@ -98,6 +98,9 @@ class PIEConfig:
     drivable_check: bool = False  # pie_agent.model.drivable_check
     drivable_check_threshold: float = 0.5  # a footprint point is off when P(road|centre line|vehicle) < this
     candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
+    # ---- camera colours projected onto the ground plane as 4 more LiDAR-branch channels (not in the paper) ----
+    ground_projection: bool = False  # pie_agent.ground_projection
+    ground_height: float = 0.0  # z of the road surface in the ego frame (metres)
 
     # ---- loss weights ----
     trajectory_weight: float = 12.0  # diffusion: x sum over layers of (cls_w*focal + reg_w*L1); MLP head: x L1

@@ -6,6 +6,8 @@ sizes), stitched left to right and resized to ``config.camera_height x config.ca
 paper), no mean/std normalisation. ``lidar_feature`` (1, R, R) float32: 2-D histogram of the current points with
 0.2 < z < 100 m over x (rows) and y (columns) in [-bev_radius, bev_radius], counts clipped at 5, divided by 5.
 ``status_feature`` (8,) float32: driving command one-hot (4), velocity (2), acceleration (2).
+With ``config.ground_projection`` also ``ground_feature`` (4, R, R) uint8: the three cameras' colours on the ground
+plane over the LiDAR grid, plus visibility (:mod:`pie_agent.ground_projection`).
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import torch
 
 from navsim_ext.compat import AbstractFeatureBuilder, AgentInput
 from pie_agent.config import PIEConfig
+from pie_agent.ground_projection import ground_feature
 
 CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched strip
 # Transfuser's crops of 1920x1080 images, as fractions so other image sizes are cropped alike.
@@ -65,7 +68,7 @@ def status_vector(ego_status) -> np.ndarray:
     ])
 
 
-def _image(agent_input: AgentInput, name: str) -> np.ndarray:
+def _camera(agent_input: AgentInput, name: str):
     camera = getattr(agent_input.cameras[-1], name, None)
     image = None if camera is None else camera.image
     if image is None:
@@ -74,7 +77,7 @@ def _image(agent_input: AgentInput, name: str) -> np.ndarray:
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"PIE feature builder: {name} image has shape {image.shape}, expected (H, W, 3)")
-    return image
+    return camera
 
 
 class PIEFeatureBuilder(AbstractFeatureBuilder):
@@ -86,20 +89,26 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
     def get_unique_name(self) -> str:
         # The sizes are in the name so caches of different presets never mix (the cache key is only this name).
         c = self._config
-        return f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
+        name = f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
+        return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "")
 
     def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
         c = self._config
-        left, front, right = (_image(agent_input, name) for name in CAMERA_ORDER)
+        cameras = [_camera(agent_input, name) for name in CAMERA_ORDER]
+        left, front, right = (np.asarray(camera.image) for camera in cameras)
         lidar = agent_input.lidars[-1]
         if lidar is None or getattr(lidar, "lidar_pc", None) is None:
             raise ValueError("PIE feature builder: the current frame has no lidar_pc; the agent's "
                              "get_sensor_config() must request lidar_pc at the current frame")
-        return {
+        features = {
             "camera_feature": torch.from_numpy(stitch_cameras(left, front, right, c.camera_height, c.camera_width)),
             "lidar_feature": torch.from_numpy(lidar_bev_histogram(lidar.lidar_pc, c.lidar_resolution, c.bev_radius)),
             "status_feature": torch.from_numpy(status_vector(agent_input.ego_statuses[-1])),
         }
+        if c.ground_projection:
+            features["ground_feature"] = torch.from_numpy(
+                ground_feature(cameras, c.lidar_resolution, c.bev_radius, c.ground_height))
+        return features
 
 
 __all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "status_vector",

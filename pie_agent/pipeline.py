@@ -183,6 +183,9 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     return out
 
 
+FEATURE_FIELDS = ("ground_projection", "ground_height")  # --pie-config fields that change PIE's cached features
+
+
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
     if name == "ego_status_mlp":
         return ego_mlp_overrides(cfg.ego_epochs)
@@ -199,16 +202,30 @@ def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
                          gradient_clip=cfg.pie_gradient_clip, keep_checkpoints=cfg.pie_keep_checkpoints) + extra
 
 
-def build_agents(checkpoints: Dict[str, str], anchors: str, preset: str) -> Dict[str, Any]:
-    """Constant velocity, the trained ego MLP and the trained PIE, initialised on CPU."""
+def pie_agent_config(cfg: PipelineConfig, anchors: str, **extra: Any) -> Dict[str, Any]:
+    """The PIEConfig mapping PIE was trained with - preset, anchors and every ``--pie-config`` override (values
+    parsed as Hydra does, by YAML) - updated by ``extra``: what the evaluation agents must be built with, since
+    overrides such as ``ground_projection`` change the network's layout."""
+    import yaml
+
+    values: Dict[str, Any] = {"preset": cfg.pie_preset, "anchor_path": anchors}
+    for item in cfg.pie_config:
+        name, value = item.split("=", 1)
+        values[name] = yaml.safe_load(value)
+    values.update(extra)
+    return values
+
+
+def build_agents(checkpoints: Dict[str, str], pie_config: Dict[str, Any]) -> Dict[str, Any]:
+    """Constant velocity, the trained ego MLP and the trained PIE (``pie_config``: :func:`pie_agent_config`),
+    initialised on CPU."""
     from navsim_ext.agents.constant_velocity_agent import ConstantVelocityAgent
     from navsim_ext.agents.ego_status_mlp_agent import EgoStatusMLPAgent
     from pie_agent.agent import PIEAgent
 
     agents: Dict[str, Any] = {"constant_velocity": ConstantVelocityAgent(),
                               "ego_status_mlp": EgoStatusMLPAgent(checkpoint_path=checkpoints["ego_status_mlp"]),
-                              "pie": PIEAgent(config={"preset": preset, "anchor_path": anchors},
-                                              checkpoint_path=checkpoints["pie"])}
+                              "pie": PIEAgent(config=pie_config, checkpoint_path=checkpoints["pie"])}
     for agent in agents.values():
         agent.initialize()
     return agents
@@ -314,6 +331,9 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
             return cache_features(hydra_cfg, cfg.workers if name == "pie" else 0)
 
         settings = {"agent": agent, "preset": cfg.pie_preset if name == "pie" else None}
+        inputs = [item for item in cfg.pie_config if item.split("=", 1)[0] in FEATURE_FIELDS] if name == "pie" else []
+        if inputs:  # only when set: caches of runs made before keep their step keys
+            settings["inputs"] = inputs
         cached = runner.run(f"features_{name}", settings, ["world"], [cfg.work / f"cache_{agent}"], features,
                             title=f"feature cache: {name}")
 
@@ -331,7 +351,7 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
 
     def trajectories(resume: bool) -> Dict[str, Any]:
         checkpoints = {name: training[name]["checkpoint"] for name in TRAINED}
-        return test_trajectories(cfg, build_agents(checkpoints, anchors["path"], cfg.pie_preset))
+        return test_trajectories(cfg, build_agents(checkpoints, pie_agent_config(cfg, anchors["path"])))
 
     passes = runner.run("test_trajectories", {"agents": list(AGENTS)}, ["train_ego_status_mlp", "train_pie"],
                         [cfg.work / f"trajectories_{name}.npz" for name in AGENTS], trajectories,
@@ -349,5 +369,5 @@ def config_dict(cfg: PipelineConfig) -> Dict[str, Any]:
 
 __all__ = ["PipelineConfig", "run_core", "AGENTS", "TRAINED", "CORE_STEPS", "split_filter", "agent_overrides",
            "test_loader", "save_trajectories",
-           "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "test_trajectories",
+           "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "pie_agent_config", "test_trajectories",
            "score_files", "test_split", "config_dict"]

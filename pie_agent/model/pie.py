@@ -15,7 +15,7 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
-from pie_agent.model.backbone import TransfuserBackbone
+from pie_agent.model.backbone import GROUND_CHANNELS, TransfuserBackbone
 from pie_agent.model.diffusion_head import TruncatedDiffusionHead
 from pie_agent.model.drivable_check import off_drivable_counts, select_on_drivable
 from pie_agent.model.heads import ActionHead, AgentHead, BEVSemanticHead, VelocityHead
@@ -24,6 +24,7 @@ from pie_agent.model.moe import moe_aux_loss
 from pie_agent.model.red import PlanningDecoder
 
 FEATURE_KEYS = ("camera_feature", "lidar_feature", "status_feature")
+GROUND_KEY = "ground_feature"  # only with config.ground_projection: (B, 4, R, R) uint8 (pie_agent.ground_projection)
 
 
 def float32(head: nn.Module, x: torch.Tensor):
@@ -102,6 +103,14 @@ class PIEModel(nn.Module):
         if not (cam.shape[0] == lid.shape[0] == status.shape[0]):
             raise ValueError("PIEModel: camera/lidar/status batch sizes differ: "
                              f"{cam.shape[0]}/{lid.shape[0]}/{status.shape[0]}")
+        if c.ground_projection:
+            ground = features.get(GROUND_KEY)
+            if ground is None:
+                raise KeyError(f"PIEModel: config.ground_projection is set but the feature dict lacks {GROUND_KEY!r} "
+                               "(a cache written without it? rebuild it with this config's feature builder)")
+            expected = (cam.shape[0], GROUND_CHANNELS, c.lidar_resolution, c.lidar_resolution)
+            if tuple(ground.shape) != expected:
+                raise ValueError(f"PIEModel: {GROUND_KEY} must be {expected}, got {tuple(ground.shape)}")
 
     def _planning_bev(self, bev_tokens: torch.Tensor, bev_feature: torch.Tensor) -> torch.Tensor:
         """bev_tokens (B, T, D) on the fused grid + FPN map (B, C, h, w) -> (B, D, h, w)."""
@@ -128,7 +137,10 @@ class PIEModel(nn.Module):
         self._check_features(features)
         camera, lidar, status = (features[k].float() for k in FEATURE_KEYS)
         b = camera.shape[0]
-        bev_feature, fused = self.backbone(camera, lidar)
+        lidar_input = lidar
+        if self.config.ground_projection:  # uint8 colours + visibility -> [0, 1], stacked under the histogram
+            lidar_input = torch.cat([lidar, features[GROUND_KEY].float() / 255.0], dim=1)
+        bev_feature, fused = self.backbone(camera, lidar_input)
         bev_tokens = self.bev_downscale(fused).flatten(2).transpose(1, 2)
         if bev_tokens.shape[1] != self.num_bev_tokens:
             raise ValueError(f"PIEModel: backbone produced {bev_tokens.shape[1]} BEV tokens, expected "
