@@ -72,6 +72,15 @@ def _action_text(predictions: Dict[str, Any]) -> str:
     return "A-Head: " + ", ".join(f"{n} {p:.2f}" for n, p in zip(ACTION_NAMES, probs))
 
 
+def ground_image(ground: Any) -> np.ndarray:
+    """(4, R, R) uint8 ground projection (rows = x, columns = y) -> (R, R, 3) uint8 for ``imshow(origin="lower")``
+    with left on the left; cells no camera sees are white."""
+    ground = np.asarray(ground)
+    image = ground[:3].transpose(1, 2, 0)[:, ::-1].copy()
+    image[ground[3][:, ::-1] == 0] = 255
+    return image
+
+
 def plot_training_sample(features: Dict[str, Any], targets: Dict[str, Any], predictions: Dict[str, Any],
                          path: str, title: str = "", radius: float = 32.0) -> str:
     """One sample (no batch axis): camera strip; LiDAR + trajectories; BEV target; BEV prediction -> PNG."""
@@ -85,12 +94,18 @@ def plot_training_sample(features: Dict[str, Any], targets: Dict[str, Any], pred
     ax_cam.axis("off")
 
     ax_lidar = fig.add_subplot(grid[1, 0])
+    extent = [-radius, radius, -radius, radius]
+    ground = features.get("ground_feature")  # config.ground_projection: camera colours on the ground, under it
+    if ground is not None:
+        ax_lidar.imshow(ground_image(ground), origin="lower", extent=extent)
     if "lidar_feature" in features:
         lidar = np.asarray(features["lidar_feature"])[0]  # rows = x, columns = y (flipped: left is left)
-        ax_lidar.imshow(lidar[:, ::-1], origin="lower", cmap="Greys", extent=[-radius, radius, -radius, radius],
-                        vmin=0, vmax=1)
+        if ground is not None:
+            lidar = np.ma.masked_where(lidar <= 0, lidar)
+        ax_lidar.imshow(lidar[:, ::-1], origin="lower", cmap="Greys", extent=extent, vmin=0, vmax=1)
     _draw_trajectories(ax_lidar, predictions, targets.get("trajectory"))
-    ax_lidar.set_title("LiDAR BEV + trajectories", fontsize=9)
+    ax_lidar.set_title("LiDAR BEV" + (" on the ground projection" if ground is not None else "") + " + trajectories",
+                       fontsize=9)
     ax_lidar.legend(loc="lower right", fontsize=7)
     for column, (name, source) in enumerate((("BEV semantic target", targets.get("bev_semantic_map")),
                                              ("BEV semantic prediction", predictions.get("bev_semantic_map")))):
@@ -132,14 +147,26 @@ def _draw_predicted_agents(ax, predictions: Dict[str, Any], threshold: float = 0
                         arrowprops=dict(arrowstyle="->", color="#ff7f0e", lw=1.4))
 
 
-def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: float = 40.0) -> str:
-    """Scene BEV (map, agents, history, GT) + PIE's anchors, candidates, choice, boxes and velocities -> PNG."""
+def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: float = 40.0,
+                        ground_radius: float = 32.0) -> str:
+    """Scene BEV (map, agents, history, GT) + PIE's anchors, candidates, choice, boxes and velocities -> PNG.
+    ``ground_radius``: half-size of the ground projection's frame (``PIEConfig.bev_radius``), drawn when the
+    predictions carry ``feature/ground_feature``."""
     from navsim_ext.visualization.bev import draw_bev
 
     plt = _pyplot()
     fig = plt.figure(figsize=(12, 13))
     grid = fig.add_gridspec(2, 1, height_ratios=[1, 4.0], hspace=0.08)
-    ax_cam = fig.add_subplot(grid[0])
+    ground = predictions.get("feature/ground_feature")
+    if ground is not None:  # config.ground_projection: the camera colours on the ground beside the strip
+        top = grid[0].subgridspec(1, 2, width_ratios=[4, 1], wspace=0.05)
+        ax_cam, ax_ground = fig.add_subplot(top[0]), fig.add_subplot(top[1])
+        r, image = ground_radius, ground_image(ground)
+        ax_ground.imshow(image[image.shape[0] // 2:], origin="lower", extent=[-r, r, 0, r])  # the front cameras' half
+        ax_ground.set_title("ground projection (front half)", fontsize=9)
+        ax_ground.axis("off")
+    else:
+        ax_cam = fig.add_subplot(grid[0])
     camera = predictions.get("feature/camera_feature")
     if camera is not None:
         ax_cam.imshow(camera_image(camera))
@@ -161,4 +188,4 @@ def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: f
     return _save(fig, path)
 
 
-__all__ = ["plot_training_sample", "plot_pie_prediction", "color_classes", "camera_image", "to_plot"]
+__all__ = ["plot_training_sample", "plot_pie_prediction", "color_classes", "camera_image", "ground_image", "to_plot"]

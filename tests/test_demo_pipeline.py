@@ -298,3 +298,17 @@ def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_pat
             PipelineConfig(out="x", pie_config=(bad,))
     with pytest.raises(ValueError, match="pie-ema-decay"):
         PipelineConfig(out="x", pie_ema_decay=1.0)
+
+
+def test_evaluation_agents_get_the_training_overrides(tmp_path):
+    """Overrides that change the network (ground_projection) must reach the agents that load the checkpoint."""
+    from pie_agent.config import PIEConfig
+    from pie_agent.pipeline import pie_agent_config
+
+    cfg = PipelineConfig(out=str(tmp_path), pie_preset="tiny",
+                         pie_config=("ground_projection=true", "ground_height=0.25", "trajectory_cls_weight=30"))
+    values = pie_agent_config(cfg, "a.npz", inference_start_timestep=0)
+    assert values == {"preset": "tiny", "anchor_path": "a.npz", "ground_projection": True, "ground_height": 0.25,
+                      "trajectory_cls_weight": 30, "inference_start_timestep": 0}
+    config = PIEConfig.from_dict(dict(values, anchor_path=None))
+    assert config.ground_projection and config.ground_height == 0.25 and config.inference_start_timestep == 0

@@ -2,6 +2,8 @@
 camera choice, visibility, and its place in the feature builder and the model."""
 from __future__ import annotations
 
+import json
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -146,3 +148,29 @@ def test_model_reads_the_projection_and_names_it_when_missing():
     features["ground_feature"] = torch.zeros(2, 3, r, r, dtype=torch.uint8)
     with pytest.raises(ValueError, match="ground_feature"):
         model(features)
+
+
+def test_pictures_show_the_projection(tmp_path, capsys, monkeypatch):
+    from pie_agent.cli import visualize
+    from pie_agent.plotting import ground_image, plot_training_sample
+
+    ground = np.zeros((4, 8, 8), dtype=np.uint8)
+    ground[:, 6, 1] = (10, 20, 30, 255)  # x bin 6 (ahead), y bin 1 (right of the ego)
+    image = ground_image(ground)
+    assert tuple(image[6, 6]) == (10, 20, 30)  # right of the ego is drawn on the right
+    assert np.all(image[0, 0] == 255)  # unseen cells are white
+    r = PIEConfig.tiny().lidar_resolution
+    features = {"ground_feature": np.zeros((4, r, r), dtype=np.uint8), "lidar_feature": np.zeros((1, r, r))}
+    path = plot_training_sample(features, {}, {}, str(tmp_path / "sample.png"))
+    assert (tmp_path / "sample.png").stat().st_size > 5_000 and path.endswith("sample.png")
+
+    world = synthetic_world()
+    monkeypatch.setenv("NUPLAN_MAPS_ROOT", str(world / "maps"))
+    config = tmp_path / "pie.yaml"
+    config.write_text("preset: tiny\nground_projection: true\n")
+    args = ["--data-path", str(world / "navsim_logs" / "synthetic"), "--sensor-path",
+            str(world / "sensor_blobs" / "synthetic"), "--maps-root", str(world / "maps"), "--config", str(config),
+            "--num-tokens", "1", "--out-dir", str(tmp_path / "pictures")]
+    assert visualize.main(args) == 0
+    pictures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pictures"]
+    assert len(pictures) == 1 and os.path.getsize(pictures[0]) > 20_000

@@ -82,7 +82,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     for token in tokens:
         scene = loader.get_scene_from_token(token)
         predictions = agent.predict(scene.get_agent_input())
-        written.append(plot_pie_prediction(scene, predictions, os.path.join(args.out_dir, f"{token}.png")))
+        written.append(plot_pie_prediction(scene, predictions, os.path.join(args.out_dir, f"{token}.png"),
+                                           ground_radius=agent.config.bev_radius))
     print(json.dumps({"pictures": written}))
     return 0
 
