@@ -44,6 +44,8 @@ def test_resnet_pretrained_loading(tmp_path):
     assert torch.equal(rgb.layer3[1].conv2.weight, source.layer3[1].conv2.weight)
     grey = ResNet("resnet18", 1, width=8, pretrained_path=str(path))
     assert torch.allclose(grey.conv1.weight, source.conv1.weight.sum(1, keepdim=True))
+    wider = ResNet("resnet18", 5, width=8, pretrained_path=str(path))  # LiDAR + ground projection style stem
+    assert torch.equal(wider.conv1.weight[:, :3], source.conv1.weight) and not wider.conv1.weight[:, 3:].any()
     with pytest.raises(ValueError, match="shape mismatch"):
         ResNet("resnet18", 3, width=16, pretrained_path=str(path))
     with pytest.raises(FileNotFoundError):

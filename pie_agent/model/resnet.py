@@ -93,7 +93,8 @@ def load_pretrained(model: ResNet, path: str) -> None:
     """Load a torchvision/timm-format ResNet checkpoint from a local file into ``model``.
 
     ``fc.*`` keys are ignored. A 3-channel stem loaded into a 1-channel model is summed over the input
-    channels (the usual grey-scale adaptation). Missing or mis-shaped keys raise ValueError naming them.
+    channels (the usual grey-scale adaptation); a stem with fewer channels than the model fills its first ones and
+    the rest start at zero. Missing or mis-shaped keys raise ValueError naming them.
     """
     if not os.path.isfile(path):
         raise FileNotFoundError(f"ResNet pretrained weights not found: {path}")
@@ -102,9 +103,15 @@ def load_pretrained(model: ResNet, path: str) -> None:
         state = state["state_dict"]
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     own = model.state_dict()
-    stem = state.get("conv1.weight")
-    if stem is not None and stem.shape[1] != own["conv1.weight"].shape[1] and own["conv1.weight"].shape[1] == 1:
-        state["conv1.weight"] = stem.sum(dim=1, keepdim=True)
+    stem, wanted = state.get("conv1.weight"), own["conv1.weight"].shape[1]
+    if stem is not None and stem.shape[1] != wanted and stem.dim() == 4:
+        if wanted == 1:
+            state["conv1.weight"] = stem.sum(dim=1, keepdim=True)
+        elif stem.shape[1] < wanted:
+            # more inputs than the file knows (e.g. LiDAR + ground projection): its filters read the first channels
+            # and the extra ones start at zero, so the loaded network's response is unchanged until they learn
+            extra = stem.new_zeros(stem.shape[0], wanted - stem.shape[1], *stem.shape[2:])
+            state["conv1.weight"] = torch.cat([stem, extra], dim=1)
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
