@@ -69,7 +69,7 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
 
     from navsim_ext.compat import SceneLoader
     from navsim_ext.training.dataset import CacheOnlyDataset
-    from pie_agent.agent import PIEAgent
+    from pie_agent.agent import PIEAgent, stored_config
     from pie_agent.candidate_scorer import SUBSCORE_NAMES
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache
     from pie_agent.cli.fit_candidate_scorer import _TokenSubset
@@ -77,8 +77,10 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
     from pie_agent.pipeline_selection import save_set
 
     runs, world = work / "runs", work / "world"
-    agent = PIEAgent(config={"preset": preset, "anchor_path": str(runs / "anchors.npz"),
-                             "inference_start_timestep": int(label.lstrip("t"))}, checkpoint_path=checkpoint)
+    # the checkpoint's own config when it carries one: overrides such as ground_projection change the network
+    config = stored_config(checkpoint) or {"preset": preset}
+    config.update(anchor_path=str(runs / "anchors.npz"), inference_start_timestep=int(label.lstrip("t")))
+    agent = PIEAgent(config=config, checkpoint_path=checkpoint)
     agent.initialize()
     sets = {}
     for name, folder in (("train", runs / f"candidates_{label}_train"), ("test", runs / f"candidates_{label}")):

@@ -79,14 +79,20 @@ def state_dict_mismatch(expected: Dict[str, torch.Tensor], given: Dict[str, torc
     return "; ".join(lines)
 
 
-def _stored_config_diff(path: str, config: PIEConfig) -> str:
-    """Fields where the PIEConfig saved in a Lightning checkpoint differs from ``config`` ('' if none stored)."""
+def stored_config(path: str) -> Optional[Dict[str, Any]]:
+    """The PIEConfig fields our training saved in a Lightning checkpoint (``None``: none stored, or unreadable)."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception:  # already read once; a second failure only costs the hint
-        return ""
+    except Exception:  # callers load the checkpoint themselves and report its errors
+        return None
     stored = payload.get(CONFIG_CHECKPOINT_KEY) if isinstance(payload, dict) else None
-    if not isinstance(stored, dict):
+    return dict(stored) if isinstance(stored, dict) else None
+
+
+def _stored_config_diff(path: str, config: PIEConfig) -> str:
+    """Fields where the PIEConfig saved in a Lightning checkpoint differs from ``config`` ('' if none stored)."""
+    stored = stored_config(path)
+    if stored is None:
         return ""
     current = config.to_dict()
     diff = [f"{k}={stored[k]!r} (agent: {current.get(k)!r})" for k in sorted(stored) if stored[k] != current.get(k)]

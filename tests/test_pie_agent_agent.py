@@ -13,7 +13,7 @@ from hydra.utils import instantiate
 from _pie_agent_helpers import TINY, synthetic_world, use_world_maps, world_loader
 from navsim_ext.cli.run_training import run_training
 from navsim_ext.compat import Trajectory
-from pie_agent.agent import CONFIG_CHECKPOINT_KEY, PIEAgent
+from pie_agent.agent import CONFIG_CHECKPOINT_KEY, PIEAgent, stored_config
 from pie_agent.config import PIEConfig
 
 
@@ -98,6 +98,12 @@ def test_bad_checkpoint_path_and_mismatched_config_are_clear_errors(trained, tmp
     assert "last.ckpt" in message and "shape mismatches" in message and "d_model=32" in message
     with pytest.raises(ValueError, match=r"unexpected keys: model\.ami\..*use_ami=True"):
         PIEAgent(config={"preset": "tiny", "use_ami": False}, checkpoint_path=checkpoint).initialize()
+    # a ground-projection agent on this checkpoint: the 5-channel stem is named, and the stored config says why
+    with pytest.raises(ValueError, match=r"lidar_encoder\.conv1.*ground_projection=False"):
+        PIEAgent(config={"preset": "tiny", "ground_projection": True}, checkpoint_path=checkpoint).initialize()
+    stored = stored_config(checkpoint)
+    assert stored is not None and PIEConfig.from_dict(stored) == PIEConfig.tiny()  # what the visualiser rebuilds
+    assert stored_config(str(tmp_path / "nowhere.ckpt")) is None
 
 
 def test_sensor_config_only_front_cameras_and_lidar_of_current_frame():

@@ -17,8 +17,6 @@ import os
 import sys
 from typing import Any, Dict, List, Optional
 
-import torch
-
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -38,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def choose_config(args: argparse.Namespace) -> Dict[str, Any]:
     """PIEConfig mapping from --config, the checkpoint's stored config, or --preset."""
-    from pie_agent.agent import CONFIG_CHECKPOINT_KEY
+    from pie_agent.agent import stored_config
     from pie_agent.config import PIEConfig
 
     if args.config is not None:
@@ -46,10 +44,7 @@ def choose_config(args: argparse.Namespace) -> Dict[str, Any]:
     else:
         values = {"preset": args.preset}
         if args.checkpoint is not None and os.path.isfile(args.checkpoint):
-            payload = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
-            stored = payload.get(CONFIG_CHECKPOINT_KEY) if isinstance(payload, dict) else None
-            if isinstance(stored, dict):
-                values = dict(stored)
+            values = stored_config(args.checkpoint) or values
     if args.anchors is not None:
         values["anchor_path"] = args.anchors
     return values
