@@ -19,7 +19,7 @@ import torch
 
 from navsim_ext.compat import AbstractFeatureBuilder, AgentInput
 from pie_agent.config import PIEConfig
-from pie_agent.ground_projection import ground_feature
+from pie_agent.ground_projection import GROUND_KEY, ground_feature
 
 CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched strip
 # Transfuser's crops of 1920x1080 images, as fractions so other image sizes are cropped alike.
@@ -106,7 +106,7 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
             "status_feature": torch.from_numpy(status_vector(agent_input.ego_statuses[-1])),
         }
         if c.ground_projection:
-            features["ground_feature"] = torch.from_numpy(
+            features[GROUND_KEY] = torch.from_numpy(
                 ground_feature(cameras, c.lidar_resolution, c.bev_radius, c.ground_height))
         return features
 

@@ -20,6 +20,8 @@ from typing import Sequence, Tuple
 import cv2
 import numpy as np
 
+GROUND_KEY = "ground_feature"  # the feature-dict key of the projection
+GROUND_CHANNELS = 4  # the image's three channels, then visibility
 NEAR_PLANE_M = 0.5  # ground points closer to a camera's image plane than this are not sampled
 _MAP_CACHE: "OrderedDict[bytes, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 _MAP_CACHE_SIZE = 8  # calibrations are fixed per vehicle; a few entries cover a dataset
@@ -120,4 +122,5 @@ def ground_feature(cameras: Sequence, resolution: int, radius: float, ground_hei
     return np.concatenate([out.transpose(2, 0, 1), visible[None]], axis=0)
 
 
-__all__ = ["ground_points", "camera_sampling_map", "sampling_maps", "ground_feature", "NEAR_PLANE_M"]
+__all__ = ["ground_points", "camera_sampling_map", "sampling_maps", "ground_feature", "GROUND_KEY", "GROUND_CHANNELS",
+           "NEAR_PLANE_M"]

@@ -369,5 +369,5 @@ def config_dict(cfg: PipelineConfig) -> Dict[str, Any]:
 
 __all__ = ["PipelineConfig", "run_core", "AGENTS", "TRAINED", "CORE_STEPS", "split_filter", "agent_overrides",
            "test_loader", "save_trajectories",
-           "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "pie_agent_config", "test_trajectories",
-           "score_files", "test_split", "config_dict"]
+           "generate_world", "cluster_anchors", "build_metric_caches", "build_agents", "pie_agent_config",
+           "test_trajectories", "score_files", "test_split", "config_dict"]

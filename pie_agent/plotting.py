@@ -14,6 +14,8 @@ from typing import Any, Dict, Optional
 
 import numpy as np
 
+from pie_agent.ground_projection import GROUND_KEY
+
 BEV_PALETTE = np.array([[255, 255, 255], [160, 160, 160], [214, 196, 150], [250, 250, 120], [255, 127, 14],
                         [31, 119, 180], [214, 39, 40]], dtype=np.uint8)  # background, road, walkway, ... pedestrian
 ACTION_NAMES = ("left", "straight", "right")
@@ -95,7 +97,7 @@ def plot_training_sample(features: Dict[str, Any], targets: Dict[str, Any], pred
 
     ax_lidar = fig.add_subplot(grid[1, 0])
     extent = [-radius, radius, -radius, radius]
-    ground = features.get("ground_feature")  # config.ground_projection: camera colours on the ground, under it
+    ground = features.get(GROUND_KEY)  # config.ground_projection: camera colours on the ground, under it
     if ground is not None:
         ax_lidar.imshow(ground_image(ground), origin="lower", extent=extent)
     if "lidar_feature" in features:
@@ -157,7 +159,7 @@ def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: f
     plt = _pyplot()
     fig = plt.figure(figsize=(12, 13))
     grid = fig.add_gridspec(2, 1, height_ratios=[1, 4.0], hspace=0.08)
-    ground = predictions.get("feature/ground_feature")
+    ground = predictions.get(f"feature/{GROUND_KEY}")
     if ground is not None:  # config.ground_projection: the camera colours on the ground beside the strip
         top = grid[0].subgridspec(1, 2, width_ratios=[4, 1], wspace=0.05)
         ax_cam, ax_ground = fig.add_subplot(top[0]), fig.add_subplot(top[1])

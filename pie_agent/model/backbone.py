@@ -15,11 +15,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from pie_agent.config import PIEConfig
+from pie_agent.ground_projection import GROUND_CHANNELS
 from pie_agent.model.fusion_bdm import BidirectionalMambaFusion
 from pie_agent.model.fusion_gpt import GPT
 from pie_agent.model.resnet import ResNet
-
-GROUND_CHANNELS = 4  # pie_agent.ground_projection: three colours + visibility
 
 
 def build_fusion(config: PIEConfig, width: int) -> nn.Module:

@@ -15,7 +15,8 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
-from pie_agent.model.backbone import GROUND_CHANNELS, TransfuserBackbone
+from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
+from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.diffusion_head import TruncatedDiffusionHead
 from pie_agent.model.drivable_check import off_drivable_counts, select_on_drivable
 from pie_agent.model.heads import ActionHead, AgentHead, BEVSemanticHead, VelocityHead
@@ -24,7 +25,6 @@ from pie_agent.model.moe import moe_aux_loss
 from pie_agent.model.red import PlanningDecoder
 
 FEATURE_KEYS = ("camera_feature", "lidar_feature", "status_feature")
-GROUND_KEY = "ground_feature"  # only with config.ground_projection: (B, 4, R, R) uint8 (pie_agent.ground_projection)
 
 
 def float32(head: nn.Module, x: torch.Tensor):
