@@ -91,6 +91,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "--inference-starts value): EPDMS of a perfect selector vs the head's pick, and of a "
                         "re-ranker learned on scored candidates of --scorer-scenes training scenes")
     p.add_argument("--scorer-scenes", type=int, default=1000, help="training scenes of --candidate-oracle's re-ranker")
+    p.add_argument("--scorer-world-scenes", type=int, default=0,
+                   help="with --candidate-oracle: the re-ranker also learns from a second synthetic world of this "
+                        "many scenes (seed + 1, same maps; PIE does not train on it), <out>/scorer_world")
     p.add_argument("--mlp-head-ablation", action="store_true",
                    help="also train and score PIE with the Transfuser MLP head instead of the diffusion head "
                         "(same preset, budget and cache)")
@@ -203,7 +206,7 @@ def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes
     from pie_agent.candidate_scorer import FEATURE_NAMES
     from pie_agent.config import PIEConfig
     from pie_agent.pipeline import pie_agent_config
-    from pie_agent.pipeline_selection import candidate_selection_step
+    from pie_agent.pipeline_selection import candidate_selection_step, generate_scorer_world, scorer_world_root
 
     inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
 
@@ -216,9 +219,18 @@ def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes
             agents[label].initialize()
         return candidate_selection_step(cfg, agents, scorer_scenes, resume)
 
-    owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in ("", "_train")]
+    parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
+    owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
     settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
-    return runner.run("candidate_selection", settings, ["train_pie", "metric_caches"], owned, run,
+    upstream = ["train_pie", "metric_caches"]
+    if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs
+        world = {k: getattr(cfg, k) for k in ("scorer_world_scenes", "seed", "image_size", "sensor_frames")}
+        runner.run("scorer_world", world, [], [scorer_world_root(cfg), cfg.work / "metric_cache_scorer_world_v2"],
+                   lambda resume: generate_scorer_world(cfg),
+                   title=f"scorer world: {cfg.scorer_world_scenes} more scenes for the re-ranker (seed + 1)")
+        settings["scorer_world_scenes"] = cfg.scorer_world_scenes
+        upstream.append("scorer_world")
+    return runner.run("candidate_selection", settings, upstream, owned, run,
                       title="every PIE candidate scored: head, rules, learned re-ranker, perfect selector")
 
 
@@ -307,17 +319,21 @@ def main(argv=None) -> int:
                          pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,
                          pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip,
                          pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config),
-                         pie_seed=args.pie_seed, pie_keep_checkpoints=args.pie_keep_checkpoints)
+                         pie_seed=args.pie_seed, pie_keep_checkpoints=args.pie_keep_checkpoints,
+                         scorer_world_scenes=args.scorer_world_scenes)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
-        remove_paths([out / "world", out / "runs", out / "steps"], out)
+        remove_paths([out / "world", out / "runs", out / "steps", out / "scorer_world"], out)
     started, load_start = time.perf_counter(), os.getloadavg()
     starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
     ema = args.pie_ema_decay is not None
     curve_every = args.learning_curve_every
     if curve_every < 0:
         raise ValueError(f"--learning-curve-every must be >= 0, got {curve_every}")
+    if args.scorer_world_scenes and not args.candidate_oracle:
+        raise ValueError("--scorer-world-scenes feeds --candidate-oracle's re-ranker: pass --candidate-oracle too")
     extra_steps = (1 + (1 if starts else 0) + ema + args.drivable_check + 2 * args.candidate_oracle
+                   + (args.scorer_world_scenes > 0)
                    + 2 * args.mlp_head_ablation + (curve_every > 0)
                    + 1)  # PDM-Closed ... fit diagnosis
     runner = StepRunner(out, total_steps=CORE_STEPS + extra_steps)

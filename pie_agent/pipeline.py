@@ -73,6 +73,7 @@ class PipelineConfig:
     pie_seed: Optional[int] = None  # seed of PIE's training (default: default_training.yaml's 0); not the world's
     pie_keep_checkpoints: bool = False  # keep every epoch's checkpoint of PIE's training (learning curve)
     ego_epochs: int = 50
+    scorer_world_scenes: int = 0  # > 0: the re-ranker also learns from a second world of this many scenes
 
     def __post_init__(self) -> None:
         if self.train_scenes < 1 or self.test_scenes < 1:
@@ -81,6 +82,8 @@ class PipelineConfig:
             raise ValueError(f"--pie-steps / --pie-warmup-steps must be >= 0, got {self.pie_steps} / {self.pie_warmup_steps}")
         if self.pie_minutes <= 0:
             raise ValueError(f"--pie-minutes must be positive, got {self.pie_minutes}")
+        if self.scorer_world_scenes < 0:
+            raise ValueError(f"--scorer-world-scenes must be >= 0, got {self.scorer_world_scenes}")
         if self.pie_gradient_clip < 0:
             raise ValueError(f"--pie-gradient-clip must be >= 0, got {self.pie_gradient_clip}")
         if self.pie_precision not in ("auto", *PRECISIONS):

@@ -1,21 +1,83 @@
 """Pipeline step behind ``bench/learning.py --candidate-oracle``: every PIE candidate scored on the test split, and
-a learned re-ranker (:mod:`pie_agent.candidate_scorer`) trained on scored candidates of training scenes.
+a learned re-ranker (:mod:`pie_agent.candidate_scorer`) trained on scored candidates of training scenes - and,
+with ``scorer_world_scenes``, of a second synthetic world PIE never trained on (:func:`generate_scorer_world`).
 
 Per inference (the paper's t = 8 and each ``--inference-starts`` value): candidates of ``scorer_scenes`` training
 scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every candidate scored -> the
 re-ranker fitted on them, once on EPDMS alone (``learned``) and once also on the sub-scores, ranking by the two
 added (``learned_subscores``) -> the test candidates (scene loader) scored the same way -> one report with the
 head's pick, the rules of :mod:`pie_agent.candidate_selection`, the learned picks and the oracle. The features,
-EPDMS and sub-scores of both sets are kept (``training_set.npz`` / ``test_set.npz``) for refits without rescoring.
+EPDMS and sub-scores of every set are kept (``training_set.npz`` / ``scorer_world_set.npz`` / ``test_set.npz``) for
+refits without rescoring.
+
+Why a second world: the re-ranker's pick on held-out scenes keeps improving with the number of scored scenes it
+learns from (learn10, t = 0: ~83.5 EPDMS from 1,000 random training scenes, ~86 from 2,000), and the training split
+is all PIE trained on. Scenes of a world generated with another seed (same maps and generator, other logs and
+tokens) cost only generation and scoring, and PIE's perception errs on them as on the test split, not as on scenes
+it has fitted.
 """
 from __future__ import annotations
 
+import csv
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import numpy as np
 
 from pie_agent.pipeline import PipelineConfig, TRAINED, scoring_pool, split_filter, test_loader, test_split
+
+SCORER_WORLD_SEED_OFFSET = 1  # the scorer world's generator seed is the main world's + 1: other logs, same maps
+
+
+def scorer_world_root(cfg: PipelineConfig) -> Path:
+    """Where :func:`generate_scorer_world` writes: ``<out>/scorer_world``, beside the main ``<out>/world``."""
+    return Path(cfg.out).resolve() / "scorer_world"
+
+
+def _world_tokens(root: Path) -> set:
+    path = root / "metadata" / "scenes.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: the world at {root} is incomplete (rerun with --fresh)")
+    with open(path, newline="", encoding="utf-8") as handle:
+        return {row["token"] for row in csv.DictReader(handle)}
+
+
+def generate_scorer_world(cfg: PipelineConfig) -> Dict[str, Any]:
+    """The re-ranker's extra scenes: ``cfg.scorer_world_scenes`` scenes of the same generator, maps, image size and
+    sensor frames as the main world, seed ``cfg.seed + SCORER_WORLD_SEED_OFFSET``, all in its ``train`` split.
+    ValueError if a scene token is also one of the main world's (it would leak test scenes into the fit)."""
+    from navsim_ext.synthetic.cameras import parse_image_size
+    from navsim_ext.synthetic.generator import GeneratorConfig, generate
+
+    if cfg.scorer_world_scenes < 1:
+        raise ValueError(f"generate_scorer_world: scorer_world_scenes is {cfg.scorer_world_scenes}, need >= 1")
+    root = scorer_world_root(cfg)
+    generate(GeneratorConfig(out_dir=str(root), num_scenes=cfg.scorer_world_scenes,
+                             seed=cfg.seed + SCORER_WORLD_SEED_OFFSET, image_size=parse_image_size(cfg.image_size),
+                             test_logs=0, sensor_frames=cfg.sensor_frames), workers=cfg.workers, progress=True)
+    shared = _world_tokens(root) & _world_tokens(cfg.root)
+    if shared:
+        raise ValueError(f"scorer world {root} shares {len(shared)} scene token(s) with the main world {cfg.root}, "
+                         f"e.g. {sorted(shared)[0]}: its scenes would not be new")
+    return {"root": str(root), "scenes": len(_world_tokens(root)), "seed": cfg.seed + SCORER_WORLD_SEED_OFFSET}
+
+
+def scorer_world_loader(cfg: PipelineConfig, sensor_config):
+    """SceneLoader over every scene of the scorer world."""
+    from hydra.utils import instantiate
+
+    from navsim_ext.compat import SceneLoader
+
+    root = scorer_world_root(cfg)
+    return SceneLoader(root / "navsim_logs" / "synthetic", root / "sensor_blobs" / "synthetic",
+                       instantiate(split_filter(root, "train")), sensor_config=sensor_config)
+
+
+def scorer_world_split(cfg: PipelineConfig) -> Any:
+    from navsim_ext.evaluation import SceneSplit
+
+    root = scorer_world_root(cfg)
+    return SceneSplit(navsim_log_path=str(root / "navsim_logs" / "synthetic"), scene_filter=split_filter(root, "train"))
 
 
 def training_split(cfg: PipelineConfig, tokens) -> Any:
@@ -36,11 +98,24 @@ def save_set(path: Path, found, epdms: np.ndarray, subscores: np.ndarray) -> Dic
     return arrays
 
 
+def _stack_sets(*sets: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+    """Scored sets of :func:`save_set` (same K and feature layout) -> one, scenes in the given order."""
+    return {key: np.concatenate([one[key] for one in sets]) for key in sets[0]}
+
+
+def _set_summary(arrays: Dict[str, np.ndarray]) -> Dict[str, Any]:
+    epdms = arrays["epdms"]
+    return {"scenes": len(epdms), "oracle": round(100 * float(epdms.max(axis=1).mean()), 2),
+            "head": round(100 * float(epdms[np.arange(len(epdms)), arrays["scores"].argmax(axis=1)].mean()), 2)}
+
+
 def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer_scenes: int,
                              resume: bool) -> Dict[str, Any]:
     """``agents``: label (e.g. ``t8``) -> initialised PIEAgent. Returns label -> report (percent EPDMS) with the
-    re-ranker's training summary and the path of its file (``PIEConfig.candidate_scorer_path``)."""
-    from navsim_ext.pdm.caching import cache_split
+    re-ranker's training summary and the path of its file (``PIEConfig.candidate_scorer_path``). With
+    ``cfg.scorer_world_scenes`` the scorer world (written by :func:`generate_scorer_world`) is scored too and its
+    scenes follow the training scenes in the fit - so the fit's held-out tenth (the last scenes) is scorer-world
+    scenes, which PIE has not trained on either."""
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES, choose, fit_scorer, save_scorer
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache, \
@@ -54,10 +129,12 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     split = training_split(cfg, train.tokens)
     train_cache = cfg.work / "metric_cache_scorer_train_v2"
     worker = scoring_pool(cfg, len(train.tokens))
-    built = cache_split(split, str(train_cache), worker=worker, num_workers=cfg.workers, version="v2")
-    if built["failed"]:
-        raise RuntimeError(f"metric caching of the scorer's training scenes failed for {len(built['failed'])} "
-                           f"scenes: {dict(list(built['failed'].items())[:3])}")
+    _build_metric_cache(split, train_cache, worker, cfg.workers, "the scorer's training scenes")
+    world_loader, world_cache = None, cfg.work / "metric_cache_scorer_world_v2"
+    if cfg.scorer_world_scenes:
+        world_loader = scorer_world_loader(cfg, first.get_sensor_config())
+        _build_metric_cache(scorer_world_split(cfg), world_cache, scoring_pool(cfg, len(world_loader.tokens)),
+                            cfg.workers, "the scorer world")
     loader, report = None, {}
     for label, agent in agents.items():
         found = collect_from_cache(agent.model, train, seed=cfg.seed)
@@ -65,12 +142,23 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
                                  cfg.workers, resume)
         train_work, test_work = cfg.work / f"candidates_{label}_train", cfg.work / f"candidates_{label}"
         subscores = candidate_metrics(train_work, found.tokens, epdms.shape[1], SUBSCORE_NAMES)
-        save_set(train_work / "training_set.npz", found, epdms, subscores)
-        fit = fit_scorer(found.features, epdms, seed=cfg.seed)
-        with_heads = fit_scorer(found.features, epdms, seed=cfg.seed, subscores=subscores, selection="sum")
-        scorer_path = save_scorer(fit.scorer, train_work / "candidate_scorer.pt", inference=label, scenes=len(epdms))
+        fit_set = save_set(train_work / "training_set.npz", found, epdms, subscores)
+        world_set: Optional[Dict[str, np.ndarray]] = None
+        if world_loader is not None:
+            world_work = cfg.work / f"candidates_{label}_scorer_world"
+            extra = collect_candidates(agent, world_loader, world_loader.tokens, seed=cfg.seed)
+            extra_epdms = score_candidates(extra, world_work, str(world_cache), scorer_world_split(cfg),
+                                           scoring_pool(cfg, len(extra.tokens)), cfg.workers, resume)
+            world_set = save_set(world_work / "scorer_world_set.npz", extra, extra_epdms,
+                                 candidate_metrics(world_work, extra.tokens, extra_epdms.shape[1], SUBSCORE_NAMES))
+            fit_set = _stack_sets(fit_set, world_set)
+        fit = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed)
+        with_heads = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed, subscores=fit_set["subscores"],
+                                selection="sum")
+        scenes = len(fit_set["epdms"])
+        scorer_path = save_scorer(fit.scorer, train_work / "candidate_scorer.pt", inference=label, scenes=scenes)
         heads_path = save_scorer(with_heads.scorer, train_work / "candidate_scorer_subscores.pt", inference=label,
-                                 scenes=len(epdms))
+                                 scenes=scenes)
         loader = loader or test_loader(cfg, agent.get_sensor_config())
         test = collect_candidates(agent, loader, loader.tokens, seed=cfg.seed)
         test_epdms = score_candidates(test, test_work, str(cfg.work / "metric_cache_v2"), test_split(cfg),
@@ -82,15 +170,27 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
             **selection_report(test_epdms, test.scores, test.off_drivable,
                                picks={"learned": learned, "learned_subscores": learned_heads}),
             "learned_on_training_scenes": {
-                "scenes": len(epdms), "oracle": round(100 * float(epdms.max(axis=1).mean()), 2),
-                "head": round(100 * float(epdms[np.arange(len(epdms)), found.scores.argmax(axis=1)].mean()), 2),
+                **_set_summary(fit_set),
                 "held_out_pick_best": max(fit.history["val_pick_epdms"], default=None),
                 "held_out_pick_best_subscores": max(with_heads.history["val_pick_epdms"], default=None),
                 "epochs": len(fit.history["train_loss"]), "features": list(FEATURE_NAMES), "path": scorer_path,
-                "path_subscores": heads_path}}
+                "path_subscores": heads_path,
+                **({"training_split": _set_summary({"epdms": epdms, "scores": found.scores}),
+                    "scorer_world": _set_summary(world_set)} if world_set is not None else {})}}
         np.savez(test_work / "matrix.npz", test_epdms=test_epdms, learned=learned, learned_subscores=learned_heads,
                  scores=test.scores, off=test.off_drivable, tokens=np.asarray(test.tokens))
     return report
 
 
-__all__ = ["candidate_selection_step", "training_split", "save_set"]
+def _build_metric_cache(split, path: Path, worker: str, workers: int, what: str) -> None:
+    """v2 metric cache of a split (existing files kept: a resume continues); RuntimeError naming failed scenes."""
+    from navsim_ext.pdm.caching import cache_split
+
+    built = cache_split(split, str(path), worker=worker, num_workers=workers, version="v2")
+    if built["failed"]:
+        raise RuntimeError(f"metric caching of {what} failed for {len(built['failed'])} scenes: "
+                           f"{dict(list(built['failed'].items())[:3])}")
+
+
+__all__ = ["candidate_selection_step", "training_split", "save_set", "generate_scorer_world", "scorer_world_root",
+           "scorer_world_loader", "scorer_world_split", "SCORER_WORLD_SEED_OFFSET"]
