@@ -5,7 +5,9 @@ The learning benchmark scores every candidate of ``--scorer-scenes`` training sc
 fits one re-ranker (:mod:`pie_agent.candidate_scorer`). This script reads those scored sets back (the
 ``training_set.npz`` / ``test_set.npz`` the step writes, or - for a folder written before it did - the network's
 features recomputed from the checkpoint and the sub-scores read from the per-candidate evaluation folders) and
-compares fitting variants: listwise temperature, sub-score heads and what ranks (``selection``), width. Each
+compares fitting variants: listwise temperature, sub-score heads and what ranks (``selection``), width, an ensemble of seeds, and - when
+the run had ``--scorer-world-scenes`` - how much of the scorer world's scenes it learns from (``world_fraction``:
+0 = the PIE training scenes alone; the world's scenes follow them, as in the step). Each
 variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
 over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
 and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
@@ -37,11 +39,17 @@ VARIANTS: Dict[str, Dict[str, Any]] = {  # name -> fit_scorer keyword arguments;
     "listwise_t1": {"temperature": 1.0},
     "listwise_t2": {"temperature": 2.0},
     "listwise_t0.5_h128": {"hidden": 128},
+    "listwise_t0.5_ensemble3": {"members": 3},  # three seeds ranking together (fit_ensemble)
     "subscores_rank_listwise": {"subscores": True, "selection": "listwise"},
     "subscores_rank_composed": {"subscores": True, "selection": "subscores"},
     "subscores_rank_sum": {"subscores": True, "selection": "sum"},
     "subscores_rank_sum_w3": {"subscores": True, "selection": "sum", "subscore_weight": 3.0},
     "subscores_rank_sum_t1": {"subscores": True, "selection": "sum", "temperature": 1.0},
+}
+WORLD_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with a scorer world: the re-ranker's data, not its fit
+    "listwise_t0.5_world_0": {"world_fraction": 0.0},
+    "listwise_t0.5_world_1/3": {"world_fraction": 1 / 3},
+    "listwise_t0.5_world_2/3": {"world_fraction": 2 / 3},
 }
 DEFAULT = "listwise_t0.5"
 
@@ -56,9 +64,16 @@ def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str,
         if (folder / file).is_file():
             with np.load(folder / file) as saved:
                 sets[name] = {key: saved[key] for key in saved.files}
-    if len(sets) == 2 and all(s["features"].shape[-1] == len(FEATURE_NAMES) for s in sets.values()):
-        return sets  # kept by the step with this version's feature layout
-    return recompute_sets(work, label, checkpoint, preset)
+    world = work / "runs" / f"candidates_{label}_scorer_world" / "scorer_world_set.npz"
+    if len(sets) != 2 or any(s["features"].shape[-1] != len(FEATURE_NAMES) for s in sets.values()):
+        sets = recompute_sets(work, label, checkpoint, preset)
+    if world.is_file():
+        with np.load(world) as saved:
+            sets["scorer_world"] = {key: saved[key] for key in saved.files}
+        if sets["scorer_world"]["features"].shape[-1] != len(FEATURE_NAMES):
+            raise ValueError(f"{world} holds {sets['scorer_world']['features'].shape[-1]} features, this version "
+                             f"computes {len(FEATURE_NAMES)}: rerun bench/learning.py's candidate_selection step")
+    return sets
 
 
 def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
@@ -114,13 +129,29 @@ def columns(options: Dict[str, Any]) -> np.ndarray:
     return np.array([i for i, name in enumerate(FEATURE_NAMES) if not (prefix and name.startswith(prefix))])
 
 
+def variant_rows(options: Dict[str, Any], rows: np.ndarray, training_scenes: int, total: int) -> np.ndarray:
+    """The fit rows a variant keeps: all, or with ``world_fraction`` the training scenes (the first
+    ``training_scenes``) plus that leading fraction of the scorer world's (the rest)."""
+    fraction = options.get("world_fraction")
+    if fraction is None:
+        return rows
+    keep = training_scenes + int(round(fraction * (total - training_scenes)))
+    return rows[rows < keep]
+
+
 def fit(data: Dict[str, np.ndarray], rows: np.ndarray, options: Dict[str, Any], seed: int):
-    from pie_agent.candidate_scorer import fit_scorer
+    from pie_agent.candidate_scorer import fit_ensemble, fit_scorer
 
     options = dict(options)
+    rows = variant_rows(options, np.asarray(rows), data["training_scenes"], len(data["epdms"]))
+    options.pop("world_fraction", None)
+    members = options.pop("members", 1)
     subscores = data["subscores"][rows] if options.pop("subscores", False) else None
     features = data["features"][rows][..., columns(options)]
     options.pop("without", None)
+    if members > 1:  # seeds seed * members ... : the ensembles of two bench seeds share no member
+        return fit_ensemble(features, data["epdms"][rows], members=members, seed=seed * members,
+                            subscores=subscores, **options).scorer
     return fit_scorer(features, data["epdms"][rows], seed=seed, subscores=subscores, **options).scorer
 
 
@@ -135,13 +166,24 @@ def evaluate(args) -> Dict[str, Any]:
                                         "last.ckpt")
     sets = load_sets(Path(args.work), args.label, checkpoint, args.preset)
     train, test = sets["train"], sets["test"]
+    training_scenes = len(train["epdms"])
+    variants = dict(VARIANTS)
+    if "scorer_world" in sets:  # the world's scenes after the training scenes, as the step fits them
+        train = {key: np.concatenate([train[key], sets["scorer_world"][key]]) for key in train}
+        variants.update(WORLD_VARIANTS)
+    train["training_scenes"] = training_scenes
+    if args.variants:
+        unknown = sorted(set(args.variants) - set(variants))
+        if unknown:
+            raise SystemExit(f"--variants {unknown}: not among {sorted(variants)}")
+        variants = {name: variants[name] for name in variants if name in args.variants or name == DEFAULT}
     tokens = [str(t) for t in test["tokens"]]
     rows_test = np.arange(len(tokens))
     head = test["epdms"][rows_test, test["scores"].argmax(axis=1)]
     folds = np.array_split(np.random.default_rng(0).permutation(len(train["epdms"])), args.folds)
     results: Dict[str, Any] = {}
     first_picks: Dict[str, np.ndarray] = {}
-    for name, options in VARIANTS.items():
+    for name, options in variants.items():
         start = time.perf_counter()
         test_scores, cv_scores = [], []
         for seed in range(args.seeds):
@@ -165,14 +207,15 @@ def evaluate(args) -> Dict[str, Any]:
                          "seconds": round(time.perf_counter() - start, 1)}
         print(f"{name:28s} test {results[name]['test_epdms_mean']:6.2f}  cv {results[name]['train_cv_epdms_mean']:6.2f}"
               f"  ({results[name]['seconds']:.0f} s)", flush=True)
-    for name in VARIANTS:
+    for name in variants:
         results[name]["minus_default_seed0"] = paired_score_difference(
             dict(zip(tokens, first_picks[name])), dict(zip(tokens, first_picks[DEFAULT])), seed=0)
     return {"benchmark": "candidate_scorer_variants", "machine": {"python": platform.python_version(),
                                                                  "processor": platform.processor(),
                                                                  "torch_threads": args.threads},
             "work": str(args.work), "label": args.label, "checkpoint": checkpoint,
-            "train_scenes": int(len(train["epdms"])), "test_scenes": len(tokens),
+            "train_scenes": training_scenes, "scorer_world_scenes": int(len(train["epdms"]) - training_scenes),
+            "test_scenes": len(tokens),
             "candidates": int(test["epdms"].shape[1]), "seeds": args.seeds, "folds": args.folds,
             "test_head_epdms": round(100 * float(head.mean()), 2),
             "test_oracle_epdms": round(100 * float(test["epdms"].max(axis=1).mean()), 2),
@@ -192,6 +235,8 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--variants", type=lambda text: [v for v in text.split(",") if v], default=None,
+                        help="comma-separated variant names to fit (the default fit always runs); default: all")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "candidate_scorer_variants.json"))
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.folds < 2:

@@ -9,13 +9,14 @@ their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar
 trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise loss:
 cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
 same MLP also predicts each EPDMS sub-score (:data:`SUBSCORE_NAMES`, binary cross-entropy; Hydra-MDP's targets),
-and may rank by the EPDMS those predictions compose to (:func:`composed_epdms`). At inference it needs no
+and may rank by the EPDMS those predictions compose to (:func:`composed_epdms`); :func:`fit_ensemble` fits several
+seeds that rank together (:class:`ScorerEnsemble`, one file). At inference it needs no
 privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -159,9 +160,28 @@ class CandidateScorer(nn.Module):
         return composed if self.selection == "subscores" else listwise + composed
 
 
+class ScorerEnsemble(nn.Module):
+    """Several :class:`CandidateScorer` fits (other seeds) ranking together: (..., K, F) features -> (..., K) the
+    mean over members of each one's log-softmax over the K candidates - a distribution over the scene's candidates,
+    so no member outweighs the others by the scale of its logits. Members share layout and ``selection``."""
+
+    def __init__(self, members: Sequence[CandidateScorer]):
+        super().__init__()
+        if not members:
+            raise ValueError("ScorerEnsemble: no members")
+        layouts = {(m.net[0].in_features, m.net[0].out_features, m.num_subscores, m.selection) for m in members}
+        if len(layouts) > 1:
+            raise ValueError(f"ScorerEnsemble: members differ in (features, hidden, sub-scores, selection): {layouts}")
+        self.members = nn.ModuleList(members)
+        self.num_subscores, self.selection = members[0].num_subscores, members[0].selection
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return torch.stack([member(features).log_softmax(dim=-1) for member in self.members]).mean(dim=0)
+
+
 @dataclass
 class ScorerFit:
-    scorer: CandidateScorer
+    scorer: nn.Module  # CandidateScorer, or ScorerEnsemble from fit_ensemble
     history: Dict[str, list]
 
 
@@ -229,26 +249,43 @@ def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: f
     return ScorerFit(scorer.eval(), history)
 
 
-def save_scorer(scorer: CandidateScorer, path, **metadata) -> str:
-    """Write a fitted scorer with the feature layout it expects (``FEATURE_NAMES``), its sub-score heads and
-    selection, and free-form ``metadata``."""
-    hidden = scorer.net[0].out_features
-    torch.save({"state_dict": scorer.state_dict(), "feature_names": list(FEATURE_NAMES), "hidden": hidden,
+def fit_ensemble(features: np.ndarray, epdms: np.ndarray, members: int = 3, seed: int = 0,
+                 **options) -> ScorerFit:
+    """``members`` :func:`fit_scorer` fits with seeds ``seed``, ``seed + 1``, ... (other initialisations; the same
+    data and held-out tenth) as one :class:`ScorerEnsemble`; ``history`` holds each member's, under
+    ``members``. ``options``: those of :func:`fit_scorer`."""
+    if members < 1:
+        raise ValueError(f"fit_ensemble: members {members}, need >= 1")
+    fits = [fit_scorer(features, epdms, seed=seed + i, **options) for i in range(members)]
+    return ScorerFit(ScorerEnsemble([fit.scorer for fit in fits]).eval(),
+                     {"members": [fit.history for fit in fits],
+                      "val_pick_epdms": [max(fit.history["val_pick_epdms"], default=None) for fit in fits]})
+
+
+def save_scorer(scorer: nn.Module, path, **metadata) -> str:
+    """Write a fitted :class:`CandidateScorer` or :class:`ScorerEnsemble` with the feature layout it expects
+    (``FEATURE_NAMES``), its sub-score heads and selection, and free-form ``metadata``."""
+    members = list(scorer.members) if isinstance(scorer, ScorerEnsemble) else [scorer]
+    hidden = members[0].net[0].out_features
+    weights = {"members": [m.state_dict() for m in members]} if isinstance(scorer, ScorerEnsemble) else \
+        {"state_dict": scorer.state_dict()}
+    torch.save({**weights, "feature_names": list(FEATURE_NAMES), "hidden": hidden,
                 "subscore_names": list(SUBSCORE_NAMES[:scorer.num_subscores]), "selection": scorer.selection,
                 "metadata": metadata}, str(path))
     return str(path)
 
 
-def load_scorer(path) -> CandidateScorer:
-    """Read a file of :func:`save_scorer`; ValueError naming the file when it is not one or was trained on another
-    feature layout than this version computes."""
+def load_scorer(path) -> nn.Module:
+    """Read a file of :func:`save_scorer` (a :class:`CandidateScorer` or a :class:`ScorerEnsemble`); ValueError
+    naming the file when it is not one or was trained on another feature layout than this version computes."""
     try:
         saved = torch.load(str(path), map_location="cpu", weights_only=True)  # tensors, lists and numbers only
     except FileNotFoundError:
         raise FileNotFoundError(f"candidate scorer file {path} does not exist") from None
     except Exception as error:  # not a torch file, or one holding more than tensors and plain values
         raise ValueError(f"candidate scorer file {path}: cannot be read ({type(error).__name__}: {error})") from None
-    if not isinstance(saved, dict) or "state_dict" not in saved or "feature_names" not in saved:
+    if not isinstance(saved, dict) or not ("state_dict" in saved or "members" in saved) or \
+            "feature_names" not in saved:
         raise ValueError(f"candidate scorer file {path}: not written by pie_agent.candidate_scorer.save_scorer")
     if list(saved["feature_names"]) != list(FEATURE_NAMES):
         raise ValueError(f"candidate scorer file {path} was trained on {len(saved['feature_names'])} features "
@@ -258,25 +295,28 @@ def load_scorer(path) -> CandidateScorer:
     if subscores and subscores != list(SUBSCORE_NAMES):
         raise ValueError(f"candidate scorer file {path} predicts sub-scores {subscores}, this version knows "
                          f"{list(SUBSCORE_NAMES)}: refit it")
-    scorer = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)), len(subscores),
-                             str(saved.get("selection", "listwise")))
-    scorer.load_state_dict(saved["state_dict"])
-    return scorer.eval()
+    members = []
+    for state in saved.get("members") or [saved["state_dict"]]:
+        member = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)), len(subscores),
+                                 str(saved.get("selection", "listwise")))
+        member.load_state_dict(state)
+        members.append(member.eval())
+    return (ScorerEnsemble(members) if "members" in saved else members[0]).eval()
 
 
 @torch.no_grad()
-def choose(scorer: CandidateScorer, features: np.ndarray) -> np.ndarray:
+def choose(scorer: nn.Module, features: np.ndarray) -> np.ndarray:
     """(N, K, F) features -> (N,) index of the candidate the scorer ranks first."""
     return scorer.eval()(torch.as_tensor(features, dtype=torch.float32)).argmax(dim=-1).numpy()
 
 
 @torch.no_grad()
-def pick_epdms(scorer: CandidateScorer, features: np.ndarray, epdms: np.ndarray) -> float:
+def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> float:
     """Mean EPDMS (percent) of the candidate the scorer ranks first, (N, K, F) features and (N, K) EPDMS."""
     chosen = choose(scorer, features)
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
 __all__ = ["FEATURE_NAMES", "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
-           "listwise_loss", "subscore_loss", "fit_scorer", "choose", "pick_epdms", "ScorerFit", "save_scorer",
-           "load_scorer"]
+           "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
+           "ScorerFit", "save_scorer", "load_scorer"]

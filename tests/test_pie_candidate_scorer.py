@@ -191,3 +191,46 @@ def test_pie_model_reranks_with_a_scorer_file_at_inference_only(tmp_path):
     assert torch.equal(pred["trajectory"], pred["trajectory_candidates"][torch.arange(2), expected])
     model.train()
     assert "trajectory_mode_unchecked" not in model(features)
+
+
+def test_an_ensemble_ranks_by_its_members_mean_log_softmax_and_round_trips(tmp_path):
+    from pie_agent.candidate_scorer import CandidateScorer, ScorerEnsemble, fit_ensemble, load_scorer, save_scorer
+
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(200, 5, len(FEATURE_NAMES))).astype(np.float32)  # the layout a file must have
+    epdms = (features[..., 2] > 0.3).astype(np.float32)
+    fit = fit_ensemble(features, epdms, members=3, epochs=100, seed=4)
+    members = list(fit.scorer.members)
+    assert len(members) == 3 and len(fit.history["members"]) == 3 and len(fit.history["val_pick_epdms"]) == 3
+    # the members are fits with seeds 4, 5, 6: member 1 is what fit_scorer(seed=5) gives
+    alone = fit_scorer(features, epdms, epochs=100, seed=5).scorer
+    x = torch.as_tensor(features[:7])
+    assert torch.equal(members[1](x), alone(x))
+    expected = torch.stack([m(x).log_softmax(-1) for m in members]).mean(0)
+    assert torch.allclose(fit.scorer(x), expected)
+    assert epdms[np.arange(200), choose(fit.scorer, features)].mean() > 0.9
+    loaded = load_scorer(save_scorer(fit.scorer, tmp_path / "e.pt", scenes=200))
+    assert isinstance(loaded, ScorerEnsemble) and torch.equal(loaded(x), fit.scorer(x))
+    with pytest.raises(ValueError, match="no members"):
+        ScorerEnsemble([])
+    with pytest.raises(ValueError, match="members differ"):
+        ScorerEnsemble([CandidateScorer(3, hidden=8), CandidateScorer(3, hidden=16)])
+    with pytest.raises(ValueError, match="members 0"):
+        fit_ensemble(features, epdms, members=0)
+
+
+def test_pie_model_reranks_with_an_ensemble_file(tmp_path):
+    from pie_agent.candidate_scorer import CandidateScorer, ScorerEnsemble, save_scorer
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    torch.manual_seed(0)
+    ensemble = ScorerEnsemble([CandidateScorer(len(FEATURE_NAMES), hidden=8) for _ in range(2)])
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=save_scorer(ensemble, tmp_path / "e.pt"))).eval()
+    features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
+                "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1)}
+    with torch.no_grad():
+        pred = model(features)
+    expected = ensemble.eval()(candidate_features(pred, features["status_feature"], features["lidar_feature"],
+                                                  model.config.bev_radius)).argmax(dim=-1)
+    assert torch.equal(pred["trajectory_mode"], expected)

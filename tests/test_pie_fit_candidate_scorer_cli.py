@@ -57,6 +57,11 @@ def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
     assert json.loads(capsys.readouterr().out)["selection"] == "sum"
     saved = torch.load(caches / "heads.pt", weights_only=True)
     assert saved["selection"] == "sum" and len(saved["subscore_names"]) == 8
+    assert main([*args[:-1], str(caches / "ensemble.pt"), "--members", "2"]) == 0  # two seeds, one file
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["members"] == 2 and len(summary["held_out_pick_epdms"]) == 2
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(caches / "ensemble.pt"), inference_start_timestep=0))
+    assert len(model._candidate_scorer.members) == 2
 
 
 def test_fit_cli_refuses_bad_input(caches, tmp_path):
@@ -68,6 +73,8 @@ def test_fit_cli_refuses_bad_input(caches, tmp_path):
         main([*base, "--metric-cache", str(caches / "metric"), "--selection", "subscores"])
     with pytest.raises(SystemExit, match="at least 2"):
         main([*base, "--metric-cache", str(caches / "metric"), "--scenes", "1"])
+    with pytest.raises(SystemExit, match="--members 0"):
+        main([*base, "--metric-cache", str(caches / "metric"), "--members", "0"])
     (tmp_path / "empty_metric").mkdir()
     with pytest.raises(FileNotFoundError, match="empty_metric: no metadata"):
         main([*base, "--metric-cache", str(tmp_path / "empty_metric")])

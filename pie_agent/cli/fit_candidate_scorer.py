@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="what ranks the candidates: listwise logit, composed sub-scores, or both added "
                              "(default: sum with --subscores, else listwise)")
     parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--members", type=int, default=1,
+                        help="fit this many seeds (--seed, --seed + 1, ...) that rank together: one ensemble file")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="scoring processes (1 = sequential)")
     parser.add_argument("--work", required=True, help="folder of the per-candidate trajectories and scores")
@@ -71,12 +73,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     from navsim_ext.evaluation.backend import PDMBackend
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.agent import PIEAgent
-    from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_scorer, save_scorer
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_ensemble, fit_scorer, save_scorer
     from pie_agent.candidate_selection import candidate_metrics, collect_from_cache, score_candidates
     from pie_agent.cli.visualize import choose_config
 
     if args.scenes < 2:
         raise SystemExit(f"--scenes {args.scenes}: need at least 2 scenes to fit and hold out")
+    if args.members < 1:
+        raise SystemExit(f"--members {args.members}: need at least 1")
     selection = args.selection or ("sum" if args.subscores else "listwise")
     if selection != "listwise" and not args.subscores:
         raise SystemExit(f"--selection {selection} ranks by predicted sub-scores: add --subscores")
@@ -100,15 +104,19 @@ def main(argv: Optional[List[str]] = None) -> int:
     epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)
     subscores = (candidate_metrics(Path(args.work), found.tokens, epdms.shape[1], SUBSCORE_NAMES)
                  if args.subscores else None)
-    fit = fit_scorer(found.features, epdms, epochs=args.epochs, temperature=args.temperature, seed=args.seed,
-                     subscores=subscores, selection=selection)
+    options = dict(epochs=args.epochs, temperature=args.temperature, seed=args.seed, subscores=subscores,
+                   selection=selection)
+    fit = fit_scorer(found.features, epdms, **options) if args.members == 1 else \
+        fit_ensemble(found.features, epdms, members=args.members, **options)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_scorer(fit.scorer, args.out, inference_start_timestep=agent.config.inference_start_timestep,
                 scenes=len(tokens), checkpoint=str(args.checkpoint))
     rows = np.arange(len(epdms))
     summary = {"scenes": len(tokens), "head_epdms": round(100 * float(epdms[rows, found.scores.argmax(1)].mean()), 2),
                "oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2),
-               "held_out_pick_epdms": max(fit.history["val_pick_epdms"], default=None), "selection": selection,
+               "held_out_pick_epdms": (max(fit.history["val_pick_epdms"], default=None) if args.members == 1
+                                       else fit.history["val_pick_epdms"]),  # per member for an ensemble
+               "members": args.members, "selection": selection,
                "out": str(args.out)}
     print(json.dumps(summary, indent=2))
     return 0

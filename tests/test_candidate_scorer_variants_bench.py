@@ -1,0 +1,68 @@
+"""bench/candidate_scorer_variants.py on a fabricated work folder: the scorer world's scenes join the fit after the
+training scenes, and ``world_fraction`` variants keep only their share of them."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        import candidate_scorer_variants
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    return candidate_scorer_variants
+
+
+def _scored_set(rng, scenes: int, k: int = 4, prefix: str = "s"):
+    """Scenes where the candidate with the largest feature 0 is the only good one; the head scores at random."""
+    from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES
+
+    features = rng.normal(size=(scenes, k, len(FEATURE_NAMES))).astype(np.float32)
+    epdms = (features[..., 0] == features[..., 0].max(axis=1, keepdims=True)).astype(np.float64)
+    return {"tokens": np.array([f"{prefix}{i:03d}" for i in range(scenes)]),
+            "candidates": np.zeros((scenes, k, 8, 3)), "scores": rng.random((scenes, k)).astype(np.float32),
+            "off_drivable": np.zeros((scenes, k), dtype=np.int64), "features": features, "epdms": epdms,
+            "subscores": np.repeat(epdms[..., None], len(SUBSCORE_NAMES), axis=-1)}
+
+
+def test_variant_rows_keep_the_training_scenes_and_a_leading_share_of_the_world():
+    bench = _bench()
+    rows = np.arange(10)  # 4 training scenes, then 6 of the world
+    assert np.array_equal(bench.variant_rows({}, rows, 4, 10), rows)
+    assert np.array_equal(bench.variant_rows({"world_fraction": 0.0}, rows, 4, 10), np.arange(4))
+    assert np.array_equal(bench.variant_rows({"world_fraction": 1 / 3}, rows, 4, 10), np.arange(6))
+    assert np.array_equal(bench.variant_rows({"world_fraction": 0.5}, np.array([1, 5, 7, 9]), 4, 10),
+                          np.array([1, 5]))  # a CV fold's rest: filtered, not re-indexed
+
+
+def test_bench_fits_on_training_plus_world_scenes(tmp_path):
+    bench = _bench()
+    rng = np.random.default_rng(0)
+    runs = tmp_path / "runs"
+    for folder, file, scenes, prefix in (("candidates_t0_train", "training_set.npz", 40, "a"),
+                                         ("candidates_t0_scorer_world", "scorer_world_set.npz", 30, "w"),
+                                         ("candidates_t0", "test_set.npz", 20, "t")):
+        (runs / folder).mkdir(parents=True)
+        np.savez(runs / folder / file, **_scored_set(rng, scenes, prefix=prefix))
+    out = tmp_path / "variants.json"
+    assert bench.main(["--work", str(tmp_path), "--seeds", "1", "--folds", "2", "--threads", "1",
+                       "--variants", "listwise_t0.5_world_0", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["train_scenes"] == 40 and result["scorer_world_scenes"] == 30 and result["test_scenes"] == 20
+    assert set(result["variants"]) == {"listwise_t0.5", "listwise_t0.5_world_0"}  # the default always runs
+    # the one good candidate is readable from feature 0: a fit finds it far more often than the random head
+    assert result["variants"]["listwise_t0.5"]["test_epdms_mean"] > result["test_head_epdms"] + 30
+    with pytest.raises(SystemExit, match="not among"):
+        bench.main(["--work", str(tmp_path), "--variants", "no_such_variant", "--out", str(out)])
+    np.savez(runs / "candidates_t0_scorer_world" / "scorer_world_set.npz",
+             **{**_scored_set(rng, 3), "features": np.zeros((3, 4, 5), dtype=np.float32)})
+    with pytest.raises(ValueError, match="holds 5 features"):
+        bench.load_sets(tmp_path, "t0", "unused.ckpt", "small")
