@@ -199,41 +199,6 @@ def learning_curve(cfg, core: Dict[str, Any], runner, every: int, starts,
     return {"every": every, "kept_checkpoints": len(kept), "points": entries, "scores": scores}
 
 
-def candidate_selection(cfg, core: Dict[str, Any], runner, starts, scorer_scenes: int) -> Dict[str, Any]:
-    """:mod:`pie_agent.pipeline_selection` for the PIE checkpoint with the paper's inference and each start: every
-    candidate of every test scene scored, the head's pick against a perfect selector and a learned re-ranker."""
-    from pie_agent.agent import PIEAgent
-    from pie_agent.candidate_scorer import FEATURE_NAMES
-    from pie_agent.config import PIEConfig
-    from pie_agent.pipeline import pie_agent_config
-    from pie_agent.pipeline_selection import candidate_selection_step, generate_scorer_world, scorer_world_root
-
-    inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
-
-    def run(resume: bool) -> Dict[str, Any]:
-        agents = {}
-        for label, start in inferences.items():
-            agents[label] = PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"],
-                                                             inference_start_timestep=start),
-                                     checkpoint_path=core["training"]["pie"]["checkpoint"])
-            agents[label].initialize()
-        return candidate_selection_step(cfg, agents, scorer_scenes, resume)
-
-    parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
-    owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
-    settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
-    upstream = ["train_pie", "metric_caches"]
-    if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs
-        world = {k: getattr(cfg, k) for k in ("scorer_world_scenes", "seed", "image_size", "sensor_frames")}
-        runner.run("scorer_world", world, [], [scorer_world_root(cfg), cfg.work / "metric_cache_scorer_world_v2"],
-                   lambda resume: generate_scorer_world(cfg),
-                   title=f"scorer world: {cfg.scorer_world_scenes} more scenes for the re-ranker (seed + 1)")
-        settings["scorer_world_scenes"] = cfg.scorer_world_scenes
-        upstream.append("scorer_world")
-    return runner.run("candidate_selection", settings, upstream, owned, run,
-                      title="every PIE candidate scored: head, rules, learned re-ranker, perfect selector")
-
-
 def train_mlp_head(cfg, core: Dict[str, Any], runner) -> Dict[str, Any]:
     """Ablation: the same small preset and budget with the Transfuser MLP trajectory head instead of the
     truncated-diffusion head (everything else - BDM, RED, A-Head, AMI, velocity head - unchanged)."""
@@ -307,6 +272,7 @@ def main(argv=None) -> int:
     import torch
 
     from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
+    from pie_agent.pipeline_selection import run_candidate_selection
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
     from navsim_ext.synthetic.scene_breakdown import label_table
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
@@ -349,7 +315,8 @@ def main(argv=None) -> int:
         rows = {"pie": {}, **{f"pie_t{k}": {"inference_start_timestep": k} for k in starts}}
         checked = {f"{name}_drivable": {**v, "drivable_check": True} for name, v in rows.items()}
         ablation.update(pie_rows(cfg, core, checked, runner, "drivable_check_rows"))
-    selection = candidate_selection(cfg, core, runner, starts, args.scorer_scenes) if args.candidate_oracle else None
+    selection = run_candidate_selection(cfg, core, runner, starts, args.scorer_scenes) \
+        if args.candidate_oracle else None
     if selection:
         selection_differences(cfg, selection)
         paper = f"t{PIEConfig().inference_start_timestep}"  # its row is "pie", the others "pie_t<k>"

@@ -182,6 +182,43 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     return report
 
 
+def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, starts,
+                            scorer_scenes: int) -> Dict[str, Any]:
+    """Steps ``scorer_world`` (only with ``cfg.scorer_world_scenes``) and ``candidate_selection`` of
+    ``bench/learning.py`` (``runner``: its :class:`pie_agent.pipeline_steps.StepRunner`, ``core``: its core outputs)
+    for the PIE checkpoint with the paper's inference and each start in ``starts``: every candidate of every test
+    scene scored, the head's pick against a perfect selector and a learned re-ranker."""
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.config import PIEConfig
+    from pie_agent.pipeline import pie_agent_config
+
+    inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
+
+    def run(resume: bool) -> Dict[str, Any]:
+        agents = {}
+        for label, start in inferences.items():
+            agents[label] = PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"],
+                                                             inference_start_timestep=start),
+                                     checkpoint_path=core["training"]["pie"]["checkpoint"])
+            agents[label].initialize()
+        return candidate_selection_step(cfg, agents, scorer_scenes, resume)
+
+    parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
+    owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
+    settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
+    upstream = ["train_pie", "metric_caches"]
+    if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs
+        world = {k: getattr(cfg, k) for k in ("scorer_world_scenes", "seed", "image_size", "sensor_frames")}
+        runner.run("scorer_world", world, [], [scorer_world_root(cfg), cfg.work / "metric_cache_scorer_world_v2"],
+                   lambda resume: generate_scorer_world(cfg),
+                   title=f"scorer world: {cfg.scorer_world_scenes} more scenes for the re-ranker (seed + 1)")
+        settings["scorer_world_scenes"] = cfg.scorer_world_scenes
+        upstream.append("scorer_world")
+    return runner.run("candidate_selection", settings, upstream, owned, run,
+                      title="every PIE candidate scored: head, rules, learned re-ranker, perfect selector")
+
+
 def _build_metric_cache(split, path: Path, worker: str, workers: int, what: str) -> None:
     """v2 metric cache of a split (existing files kept: a resume continues); RuntimeError naming failed scenes."""
     from navsim_ext.pdm.caching import cache_split
@@ -192,5 +229,5 @@ def _build_metric_cache(split, path: Path, worker: str, workers: int, what: str)
                            f"{dict(list(built['failed'].items())[:3])}")
 
 
-__all__ = ["candidate_selection_step", "training_split", "save_set", "generate_scorer_world", "scorer_world_root",
+__all__ = ["candidate_selection_step", "run_candidate_selection", "training_split", "save_set", "generate_scorer_world", "scorer_world_root",
            "scorer_world_loader", "scorer_world_split", "SCORER_WORLD_SEED_OFFSET"]
