@@ -160,6 +160,7 @@ def evaluate(args) -> Dict[str, Any]:
 
     from navsim_ext.evaluation.compare import paired_score_difference
     from pie_agent.candidate_scorer import choose
+    from pie_agent.pipeline_selection import stack_sets
 
     torch.set_num_threads(args.threads)
     checkpoint = args.checkpoint or str(Path(args.work) / "runs" / "pie_agent_small" / "run" / "checkpoints" /
@@ -169,7 +170,7 @@ def evaluate(args) -> Dict[str, Any]:
     training_scenes = len(train["epdms"])
     variants = dict(VARIANTS)
     if "scorer_world" in sets:  # the world's scenes after the training scenes, as the step fits them
-        train = {key: np.concatenate([train[key], sets["scorer_world"][key]]) for key in train}
+        train = stack_sets(train, sets["scorer_world"])
         variants.update(WORLD_VARIANTS)
     train["training_scenes"] = training_scenes
     if args.variants:

@@ -55,11 +55,12 @@ def generate_scorer_world(cfg: PipelineConfig) -> Dict[str, Any]:
     generate(GeneratorConfig(out_dir=str(root), num_scenes=cfg.scorer_world_scenes,
                              seed=cfg.seed + SCORER_WORLD_SEED_OFFSET, image_size=parse_image_size(cfg.image_size),
                              test_logs=0, sensor_frames=cfg.sensor_frames), workers=cfg.workers, progress=True)
-    shared = _world_tokens(root) & _world_tokens(cfg.root)
+    tokens = _world_tokens(root)
+    shared = tokens & _world_tokens(cfg.root)
     if shared:
         raise ValueError(f"scorer world {root} shares {len(shared)} scene token(s) with the main world {cfg.root}, "
                          f"e.g. {sorted(shared)[0]}: its scenes would not be new")
-    return {"root": str(root), "scenes": len(_world_tokens(root)), "seed": cfg.seed + SCORER_WORLD_SEED_OFFSET}
+    return {"root": str(root), "scenes": len(tokens), "seed": cfg.seed + SCORER_WORLD_SEED_OFFSET}
 
 
 def scorer_world_loader(cfg: PipelineConfig, sensor_config):
@@ -98,7 +99,7 @@ def save_set(path: Path, found, epdms: np.ndarray, subscores: np.ndarray) -> Dic
     return arrays
 
 
-def _stack_sets(*sets: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+def stack_sets(*sets: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
     """Scored sets of :func:`save_set` (same K and feature layout) -> one, scenes in the given order."""
     return {key: np.concatenate([one[key] for one in sets]) for key in sets[0]}
 
@@ -132,9 +133,9 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     _build_metric_cache(split, train_cache, worker, cfg.workers, "the scorer's training scenes")
     world_loader, world_cache = None, cfg.work / "metric_cache_scorer_world_v2"
     if cfg.scorer_world_scenes:
-        world_loader = scorer_world_loader(cfg, first.get_sensor_config())
-        _build_metric_cache(scorer_world_split(cfg), world_cache, scoring_pool(cfg, len(world_loader.tokens)),
-                            cfg.workers, "the scorer world")
+        world_loader, world_split = scorer_world_loader(cfg, first.get_sensor_config()), scorer_world_split(cfg)
+        world_worker = scoring_pool(cfg, len(world_loader.tokens))
+        _build_metric_cache(world_split, world_cache, world_worker, cfg.workers, "the scorer world")
     loader, report = None, {}
     for label, agent in agents.items():
         found = collect_from_cache(agent.model, train, seed=cfg.seed)
@@ -147,11 +148,11 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         if world_loader is not None:
             world_work = cfg.work / f"candidates_{label}_scorer_world"
             extra = collect_candidates(agent, world_loader, world_loader.tokens, seed=cfg.seed)
-            extra_epdms = score_candidates(extra, world_work, str(world_cache), scorer_world_split(cfg),
-                                           scoring_pool(cfg, len(extra.tokens)), cfg.workers, resume)
+            extra_epdms = score_candidates(extra, world_work, str(world_cache), world_split, world_worker,
+                                           cfg.workers, resume)
             world_set = save_set(world_work / "scorer_world_set.npz", extra, extra_epdms,
                                  candidate_metrics(world_work, extra.tokens, extra_epdms.shape[1], SUBSCORE_NAMES))
-            fit_set = _stack_sets(fit_set, world_set)
+            fit_set = stack_sets(fit_set, world_set)
         fit = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed)
         with_heads = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed, subscores=fit_set["subscores"],
                                 selection="sum")
@@ -229,5 +230,6 @@ def _build_metric_cache(split, path: Path, worker: str, workers: int, what: str)
                            f"{dict(list(built['failed'].items())[:3])}")
 
 
-__all__ = ["candidate_selection_step", "run_candidate_selection", "training_split", "save_set", "generate_scorer_world", "scorer_world_root",
-           "scorer_world_loader", "scorer_world_split", "SCORER_WORLD_SEED_OFFSET"]
+__all__ = ["candidate_selection_step", "run_candidate_selection", "training_split", "save_set", "stack_sets",
+           "generate_scorer_world", "scorer_world_root", "scorer_world_loader", "scorer_world_split",
+           "SCORER_WORLD_SEED_OFFSET"]

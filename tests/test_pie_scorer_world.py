@@ -11,8 +11,8 @@ import pytest
 from navsim_ext.compat import SensorConfig
 from pie_agent import pipeline_selection
 from pie_agent.pipeline import PipelineConfig, generate_world
-from pie_agent.pipeline_selection import (_set_summary, _stack_sets, _world_tokens, generate_scorer_world,
-                                          scorer_world_loader, scorer_world_root, scorer_world_split)
+from pie_agent.pipeline_selection import (_set_summary, _world_tokens, generate_scorer_world,
+                                          scorer_world_loader, scorer_world_root, scorer_world_split, stack_sets)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def test_bench_refuses_a_scorer_world_without_the_candidate_oracle(tmp_path):
 def test_stacked_sets_keep_order_and_summaries_are_percent():
     first = {"epdms": np.array([[0.2, 0.9]]), "scores": np.array([[0.7, 0.1]])}  # head picks 0.2, best 0.9
     second = {"epdms": np.array([[1.0, 0.0], [0.5, 0.5]]), "scores": np.array([[0.1, 0.9], [0.3, 0.2]])}
-    both = _stack_sets(first, second)
+    both = stack_sets(first, second)
     assert np.array_equal(both["epdms"][0], first["epdms"][0]) and len(both["epdms"]) == 3
     assert _set_summary(first) == {"scenes": 1, "oracle": 90.0, "head": 20.0}
     assert _set_summary(both) == {"scenes": 3, "oracle": pytest.approx(80.0), "head": pytest.approx(100 * 0.7 / 3, abs=0.01)}
