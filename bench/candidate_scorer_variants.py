@@ -7,7 +7,8 @@ fits one re-ranker (:mod:`pie_agent.candidate_scorer`). This script reads those 
 features recomputed from the checkpoint and the sub-scores read from the per-candidate evaluation folders) and
 compares fitting variants: listwise temperature, sub-score heads and what ranks (``selection``), width, an ensemble of seeds, and - when
 the run had ``--scorer-world-scenes`` - how much of the scorer world's scenes it learns from (``world_fraction``:
-0 = the PIE training scenes alone; the world's scenes follow them, as in the step). Each
+0 = the PIE training scenes alone; the world's scenes follow them, as in the step) and - when it had
+``--motion-lidar-frames-back`` - the same fits without the motion LiDAR columns (``no_motion``). Each
 variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
 over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
 and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
@@ -51,13 +52,18 @@ WORLD_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with a scorer world: the r
     "listwise_t0.5_world_1/3": {"world_fraction": 1 / 3},
     "listwise_t0.5_world_2/3": {"world_fraction": 2 / 3},
 }
+MOTION_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the motion LiDAR features (--motion-lidar-frames-back)
+    "listwise_t0.5_no_motion": {"without": ("static_", "moving_")},  # what the earlier frame adds
+    "listwise_t0.5_no_motion_ensemble3": {"without": ("static_", "moving_"), "members": 3},
+}
 DEFAULT = "listwise_t0.5"
 
 
 def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
     """{"train": ..., "test": ...} each with features (N, K, F), epdms (N, K), subscores (N, K, M), scores (N, K)."""
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.candidate_scorer import FEATURE_NAMES, MOTION_FEATURE_NAMES
 
+    layouts = (len(FEATURE_NAMES), len(MOTION_FEATURE_NAMES))
     sets = {}
     for name, folder, file in (("train", work / "runs" / f"candidates_{label}_train", "training_set.npz"),
                                ("test", work / "runs" / f"candidates_{label}", "test_set.npz")):
@@ -65,14 +71,16 @@ def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str,
             with np.load(folder / file) as saved:
                 sets[name] = {key: saved[key] for key in saved.files}
     world = work / "runs" / f"candidates_{label}_scorer_world" / "scorer_world_set.npz"
-    if len(sets) != 2 or any(s["features"].shape[-1] != len(FEATURE_NAMES) for s in sets.values()):
+    if len(sets) != 2 or any(s["features"].shape[-1] not in layouts for s in sets.values()) or \
+            sets["train"]["features"].shape[-1] != sets["test"]["features"].shape[-1]:
         sets = recompute_sets(work, label, checkpoint, preset)
     if world.is_file():
         with np.load(world) as saved:
             sets["scorer_world"] = {key: saved[key] for key in saved.files}
-        if sets["scorer_world"]["features"].shape[-1] != len(FEATURE_NAMES):
-            raise ValueError(f"{world} holds {sets['scorer_world']['features'].shape[-1]} features, this version "
-                             f"computes {len(FEATURE_NAMES)}: rerun bench/learning.py's candidate_selection step")
+        width, expected = sets["scorer_world"]["features"].shape[-1], sets["train"]["features"].shape[-1]
+        if width != expected:
+            raise ValueError(f"{world} holds {width} features, the training set {expected}: rerun "
+                             "bench/learning.py's candidate_selection step")
     return sets
 
 
@@ -121,12 +129,14 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
     return sets
 
 
-def columns(options: Dict[str, Any]) -> np.ndarray:
-    """Indices of the features a variant uses: all but those whose name starts with its ``without`` prefix."""
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+def columns(options: Dict[str, Any], num_features: int) -> np.ndarray:
+    """Indices of the features a variant uses of a set with ``num_features`` (its layout,
+    ``candidate_scorer.feature_layout``): all but those whose name starts with its ``without`` prefix(es)."""
+    from pie_agent.candidate_scorer import feature_layout
 
-    prefix = options.get("without")
-    return np.array([i for i, name in enumerate(FEATURE_NAMES) if not (prefix and name.startswith(prefix))])
+    prefix = options.get("without") or ()
+    prefixes = (prefix,) if isinstance(prefix, str) else tuple(prefix)
+    return np.array([i for i, name in enumerate(feature_layout(num_features)) if not name.startswith(prefixes)])
 
 
 def variant_rows(options: Dict[str, Any], rows: np.ndarray, training_scenes: int, total: int) -> np.ndarray:
@@ -147,7 +157,7 @@ def fit(data: Dict[str, np.ndarray], rows: np.ndarray, options: Dict[str, Any], 
     options.pop("world_fraction", None)
     members = options.pop("members", 1)
     subscores = data["subscores"][rows] if options.pop("subscores", False) else None
-    features = data["features"][rows][..., columns(options)]
+    features = data["features"][rows][..., columns(options, data["features"].shape[-1])]
     options.pop("without", None)
     if members > 1:  # seeds seed * members ... : the ensembles of two bench seeds share no member
         return fit_ensemble(features, data["epdms"][rows], members=members, seed=seed * members,
@@ -159,7 +169,7 @@ def evaluate(args) -> Dict[str, Any]:
     import torch
 
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import choose
+    from pie_agent.candidate_scorer import FEATURE_NAMES, choose
     from pie_agent.pipeline_selection import stack_sets
 
     torch.set_num_threads(args.threads)
@@ -172,6 +182,8 @@ def evaluate(args) -> Dict[str, Any]:
     if "scorer_world" in sets:  # the world's scenes after the training scenes, as the step fits them
         train = stack_sets(train, sets["scorer_world"])
         variants.update(WORLD_VARIANTS)
+    if test["features"].shape[-1] != len(FEATURE_NAMES):
+        variants.update(MOTION_VARIANTS)
     train["training_scenes"] = training_scenes
     if args.variants:
         unknown = sorted(set(args.variants) - set(variants))
@@ -179,7 +191,7 @@ def evaluate(args) -> Dict[str, Any]:
             raise SystemExit(f"--variants {unknown}: not among {sorted(variants)}")
         variants = {name: variants[name] for name in variants if name in args.variants or name == DEFAULT}
     tokens = [str(t) for t in test["tokens"]]
-    rows_test = np.arange(len(tokens))
+    rows_test, width = np.arange(len(tokens)), test["features"].shape[-1]
     head = test["epdms"][rows_test, test["scores"].argmax(axis=1)]
     folds = np.array_split(np.random.default_rng(0).permutation(len(train["epdms"])), args.folds)
     results: Dict[str, Any] = {}
@@ -189,14 +201,15 @@ def evaluate(args) -> Dict[str, Any]:
         test_scores, cv_scores = [], []
         for seed in range(args.seeds):
             scorer = fit(train, np.arange(len(train["epdms"])), options, seed)
-            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options)])]
+            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options, width)])]
             test_scores.append(100 * float(picked.mean()))
             if seed == 0:
                 first_picks[name] = picked
             held = []
             for fold in folds:
                 rest = np.setdiff1d(np.arange(len(train["epdms"])), fold)
-                chosen = choose(fit(train, rest, options, seed), train["features"][fold][..., columns(options)])
+                chosen = choose(fit(train, rest, options, seed),
+                                train["features"][fold][..., columns(options, width)])
                 held.append(train["epdms"][fold, chosen])
             cv_scores.append(100 * float(np.concatenate(held).mean()))
         results[name] = {"options": options, "test_epdms_mean": round(float(np.mean(test_scores)), 2),

@@ -94,6 +94,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--scorer-world-scenes", type=int, default=0,
                    help="with --candidate-oracle: the re-ranker also learns from a second synthetic world of this "
                         "many scenes (seed + 1, same maps; PIE does not train on it), <out>/scorer_world")
+    p.add_argument("--motion-lidar-frames-back", type=int, default=0, metavar="N",
+                   help="with --candidate-oracle: the re-ranker also reads the LiDAR N frames (0.5 s each) back, "
+                        "moved into the current frame (static / moving returns, pie_agent.lidar_motion); PIE's own "
+                        "inputs and training are unchanged")
     p.add_argument("--mlp-head-ablation", action="store_true",
                    help="also train and score PIE with the Transfuser MLP head instead of the diffusion head "
                         "(same preset, budget and cache)")
@@ -286,7 +290,8 @@ def main(argv=None) -> int:
                          pie_precision=args.pie_precision, pie_gradient_clip=args.pie_gradient_clip,
                          pie_ema_decay=args.pie_ema_decay, pie_config=tuple(args.pie_config),
                          pie_seed=args.pie_seed, pie_keep_checkpoints=args.pie_keep_checkpoints,
-                         scorer_world_scenes=args.scorer_world_scenes)
+                         scorer_world_scenes=args.scorer_world_scenes,
+                         motion_lidar_frames_back=args.motion_lidar_frames_back)
     out = Path(args.out).resolve()
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps", out / "scorer_world"], out)
@@ -296,8 +301,10 @@ def main(argv=None) -> int:
     curve_every = args.learning_curve_every
     if curve_every < 0:
         raise ValueError(f"--learning-curve-every must be >= 0, got {curve_every}")
-    if args.scorer_world_scenes and not args.candidate_oracle:
-        raise ValueError("--scorer-world-scenes feeds --candidate-oracle's re-ranker: pass --candidate-oracle too")
+    for flag in ("scorer_world_scenes", "motion_lidar_frames_back"):
+        if getattr(args, flag) and not args.candidate_oracle:
+            raise ValueError(f"--{flag.replace('_', '-')} feeds --candidate-oracle's re-ranker: pass "
+                             "--candidate-oracle too")
     extra_steps = (1 + (1 if starts else 0) + ema + args.drivable_check + 2 * args.candidate_oracle
                    + (args.scorer_world_scenes > 0)
                    + 2 * args.mlp_head_ablation + (curve_every > 0)
@@ -322,7 +329,9 @@ def main(argv=None) -> int:
         paper = f"t{PIEConfig().inference_start_timestep}"  # its row is "pie", the others "pie_t<k>"
         reranked = {f"pie{'' if label == paper else '_' + label}_reranked":
                     {"inference_start_timestep": int(label[1:]),
-                     "candidate_scorer_path": report["learned_on_training_scenes"]["path"]}
+                     "candidate_scorer_path": report["learned_on_training_scenes"]["path"],
+                     **({"motion_lidar_frames_back": cfg.motion_lidar_frames_back} if cfg.motion_lidar_frames_back
+                        else {})}
                     for label, report in selection.items()}
         ablation.update(pie_rows(cfg, core, reranked, runner, "reranked_rows", upstream="candidate_selection"))
     if args.mlp_head_ablation:

@@ -63,9 +63,9 @@ def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant
 
 
 def selection_differences(cfg, selection: Dict[str, Any]) -> None:
-    """Adds ``learned_minus_head``, ``learned_subscores_minus_head`` and ``oracle_minus_head`` (EPDMS points, 95 %
-    paired-bootstrap interval over the test scenes) to each inference's candidate-selection report, from the step's
-    saved per-candidate matrix."""
+    """Adds ``<pick>_minus_head`` for each learned pick and the oracle (EPDMS points, 95 % paired-bootstrap interval
+    over the test scenes) and, with the motion LiDAR, ``learned_minus_learned_without_motion``, to each inference's
+    candidate-selection report, from the step's saved per-candidate matrix."""
     import numpy as np
 
     from navsim_ext.evaluation.compare import paired_score_difference
@@ -74,6 +74,11 @@ def selection_differences(cfg, selection: Dict[str, Any]) -> None:
         saved = np.load(cfg.work / f"candidates_{label}" / "matrix.npz")
         epdms, rows, tokens = saved["test_epdms"], np.arange(len(saved["tokens"])), [str(t) for t in saved["tokens"]]
         head = dict(zip(tokens, epdms[rows, saved["scores"].argmax(axis=1)]))
-        picks = [(name, epdms[rows, saved[name]]) for name in ("learned", "learned_subscores") if name in saved]
+        picks = [(name, epdms[rows, saved[name]]) for name in ("learned", "learned_subscores", "learned_ensemble",
+                                                                "learned_without_motion") if name in saved]
         for name, values in picks + [("oracle", epdms.max(axis=1))]:
             report[f"{name}_minus_head"] = paired_score_difference(dict(zip(tokens, values)), head, seed=cfg.seed)
+        if "learned_without_motion" in saved:  # the same candidates and fit, with / without the earlier frame
+            report["learned_minus_learned_without_motion"] = paired_score_difference(
+                dict(zip(tokens, epdms[rows, saved["learned"]])),
+                dict(zip(tokens, epdms[rows, saved["learned_without_motion"]])), seed=cfg.seed)

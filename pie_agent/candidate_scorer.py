@@ -5,7 +5,8 @@ one. :mod:`pie_agent.candidate_selection` shows that the best of the K would sco
 module learns to pick by the *driving score* instead: each candidate gets a few features computed from the
 network's own outputs and inputs only (head score, the BEV head's drivable check and the margin to its road edge,
 progress, speed / acceleration / jerk / yaw rate against the ego status, clearance to the predicted agents moved at
-their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar_clearance`), and a small MLP is
+their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar_clearance`, and optionally to the returns an earlier frame shows static / moving,
+:mod:`pie_agent.lidar_motion`), and a small MLP is
 trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise loss:
 cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
 same MLP also predicts each EPDMS sub-score (:data:`SUBSCORE_NAMES`, binary cross-entropy; Hydra-MDP's targets),
@@ -25,6 +26,7 @@ from torch import nn
 
 from navsim_ext.pdm.config import PDMScorerConfig
 from pie_agent.lidar_clearance import CLEARANCE_CAP, footprint_grid, lidar_clearance
+from pie_agent.lidar_motion import MOTION_NAMES, motion_features
 from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_margin, drivable_probability,
                                            off_drivable_counts, sample_bev)
 
@@ -36,6 +38,8 @@ PROFILE_NAMES = tuple(f"{name}_{i}" for name in ("x", "y", "heading", "drivable"
                       for i in range(NUM_POSES))
 STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_unknown", "vx", "vy", "ax", "ay")
 FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
+# with an earlier LiDAR frame (PIEConfig.motion_lidar_frames_back > 0): clearances to static / moving returns appended
+MOTION_FEATURE_NAMES = FEATURE_NAMES + MOTION_NAMES
 # the per-candidate sub-scores of the v2 per-token CSV (navsim_ext.evaluation.results.V2_SUBSCORES): the four
 # multiplicative ones, then the weighted EP, TTC, LK, HC; EC compares two frames, not one candidate, so it is left out
 SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
@@ -48,12 +52,31 @@ LIDAR_BLOCKED = 1.0  # metres from the footprint grid to a LiDAR return: a block
 EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
 
 
+def feature_layout(num_features: int) -> Tuple[str, ...]:
+    """The feature names of a scorer reading ``num_features`` inputs: :data:`FEATURE_NAMES` or
+    :data:`MOTION_FEATURE_NAMES`; ValueError for any other width."""
+    for names in (FEATURE_NAMES, MOTION_FEATURE_NAMES):
+        if num_features == len(names):
+            return names
+    raise ValueError(f"candidate scorer: {num_features} features, this version computes {len(FEATURE_NAMES)} "
+                     f"(current LiDAR) or {len(MOTION_FEATURE_NAMES)} (with the motion LiDAR features)")
+
+
+def reads_motion(scorer: nn.Module) -> bool:
+    """Whether a :class:`CandidateScorer` / :class:`ScorerEnsemble` reads :data:`MOTION_FEATURE_NAMES` (so it needs
+    ``PIEConfig.motion_lidar_frames_back`` > 0)."""
+    member = scorer.members[0] if isinstance(scorer, ScorerEnsemble) else scorer
+    return feature_layout(member.net[0].in_features) == MOTION_FEATURE_NAMES
+
+
 def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
-                       bev_radius: float, threshold: float = 0.5, agent_threshold: float = 0.5) -> torch.Tensor:
+                       bev_radius: float, threshold: float = 0.5, agent_threshold: float = 0.5,
+                       previous_lidar: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Batched PIE predictions and inputs -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]:
     the :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the
     BEV head's drivable probability under the pose, clearance to the predicted agents and to the current LiDAR
-    returns) and the ego status.
+    returns) and the ego status; with ``previous_lidar`` (B, 1, R, R), an earlier frame's histogram in the current
+    ego frame, (B, K, len(MOTION_FEATURE_NAMES)): the :mod:`pie_agent.lidar_motion` features appended.
 
     pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
     ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
@@ -98,7 +121,10 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
                per_pose_clearance.clamp(-5.0, 20.0) / 10.0, to_returns / CLEARANCE_CAP, edge / EDGE_CAP]
     status = status.float()
     context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
-    return torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
+    features = torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
+    if previous_lidar is None:
+        return features
+    return torch.cat([features, motion_features(lidar, previous_lidar.to(lidar.device), poses, bev_radius)], dim=-1)
 
 
 def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], threshold: float) -> torch.Tensor:
@@ -264,12 +290,12 @@ def fit_ensemble(features: np.ndarray, epdms: np.ndarray, members: int = 3, seed
 
 def save_scorer(scorer: nn.Module, path, **metadata) -> str:
     """Write a fitted :class:`CandidateScorer` or :class:`ScorerEnsemble` with the feature layout it expects
-    (``FEATURE_NAMES``), its sub-score heads and selection, and free-form ``metadata``."""
+    (:func:`feature_layout`), its sub-score heads and selection, and free-form ``metadata``."""
     members = list(scorer.members) if isinstance(scorer, ScorerEnsemble) else [scorer]
     hidden = members[0].net[0].out_features
     weights = {"members": [m.state_dict() for m in members]} if isinstance(scorer, ScorerEnsemble) else \
         {"state_dict": scorer.state_dict()}
-    torch.save({**weights, "feature_names": list(FEATURE_NAMES), "hidden": hidden,
+    torch.save({**weights, "feature_names": list(feature_layout(members[0].net[0].in_features)), "hidden": hidden,
                 "subscore_names": list(SUBSCORE_NAMES[:scorer.num_subscores]), "selection": scorer.selection,
                 "metadata": metadata}, str(path))
     return str(path)
@@ -287,17 +313,18 @@ def load_scorer(path) -> nn.Module:
     if not isinstance(saved, dict) or not ("state_dict" in saved or "members" in saved) or \
             "feature_names" not in saved:
         raise ValueError(f"candidate scorer file {path}: not written by pie_agent.candidate_scorer.save_scorer")
-    if list(saved["feature_names"]) != list(FEATURE_NAMES):
-        raise ValueError(f"candidate scorer file {path} was trained on {len(saved['feature_names'])} features "
-                         f"{saved['feature_names'][:3]}..., this version computes {len(FEATURE_NAMES)} "
-                         f"{list(FEATURE_NAMES[:3])}...: refit it")
+    names = list(saved["feature_names"])
+    if names not in (list(FEATURE_NAMES), list(MOTION_FEATURE_NAMES)):
+        raise ValueError(f"candidate scorer file {path} was trained on {len(names)} features {names[:3]}..., this "
+                         f"version computes {len(FEATURE_NAMES)} {list(FEATURE_NAMES[:3])}... (or "
+                         f"{len(MOTION_FEATURE_NAMES)} with the motion LiDAR features): refit it")
     subscores = list(saved.get("subscore_names", []))
     if subscores and subscores != list(SUBSCORE_NAMES):
         raise ValueError(f"candidate scorer file {path} predicts sub-scores {subscores}, this version knows "
                          f"{list(SUBSCORE_NAMES)}: refit it")
     members = []
     for state in saved.get("members") or [saved["state_dict"]]:
-        member = CandidateScorer(len(FEATURE_NAMES), int(saved.get("hidden", 64)), len(subscores),
+        member = CandidateScorer(len(names), int(saved.get("hidden", 64)), len(subscores),
                                  str(saved.get("selection", "listwise")))
         member.load_state_dict(state)
         members.append(member.eval())
@@ -317,6 +344,6 @@ def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> fl
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
-__all__ = ["FEATURE_NAMES", "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
+__all__ = ["FEATURE_NAMES", "MOTION_FEATURE_NAMES", "feature_layout", "reads_motion", "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
            "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
            "ScorerFit", "save_scorer", "load_scorer"]

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from pie_agent.candidate_scorer import candidate_features
+from pie_agent.features import PREVIOUS_LIDAR_KEY
 from pie_agent.model.drivable_check import off_drivable_counts
 
 
@@ -35,18 +36,21 @@ class CandidateSet:
     candidates: np.ndarray  # (N, K, P, 3) poses in each scene's ego frame
     scores: np.ndarray  # (N, K) the head's classification scores
     off_drivable: np.ndarray  # (N, K) footprint points the BEV head calls non-drivable
-    features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features
+    features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features (F: FEATURE_NAMES or, with
+    # the motion LiDAR, MOTION_FEATURE_NAMES)
 
 
-def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
-                  config) -> Dict[str, np.ndarray]:
-    """Batched predictions -> the CandidateSet arrays of those samples."""
+def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor, config,
+                  previous_lidar: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
+    """Batched predictions -> the CandidateSet arrays of those samples (motion features with ``previous_lidar``)."""
     off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], config.bev_radius,
                               config.drivable_check_threshold)
     return {"candidates": pred["trajectory_candidates"].double().cpu().numpy(),
             "scores": pred["trajectory_scores"].float().cpu().numpy(), "off_drivable": off.cpu().numpy(),
-            "features": candidate_features(pred, status, lidar, config.bev_radius,
-                                           config.drivable_check_threshold).numpy()}
+            "features": candidate_features(pred, status, lidar.float(), config.bev_radius,
+                                           config.drivable_check_threshold,
+                                           previous_lidar=None if previous_lidar is None else
+                                           previous_lidar.float()).numpy()}
 
 
 def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) -> CandidateSet:
@@ -56,7 +60,8 @@ def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) ->
 def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, progress: bool = True) -> CandidateSet:
     """Every candidate, score, drivable-check count and scorer feature of ``agent`` (a
     :class:`pie_agent.agent.PIEAgent` with the diffusion head) for each token of a scene ``loader``; the diffusion
-    noise is seeded once for the whole pass."""
+    noise is seeded once for the whole pass. With ``motion_lidar_frames_back`` > 0 in the agent's config the
+    features include the motion LiDAR ones (the loader must hold that frame's LiDAR)."""
     from tqdm import tqdm
 
     if not agent.config.diffusion_head:
@@ -69,7 +74,7 @@ def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, prog
         pred = agent.predict(loader.get_agent_input_from_token(token))
         batch = {key: torch.from_numpy(value)[None] for key, value in pred.items()}
         parts.append(_batch_arrays(batch, batch["feature/status_feature"], batch["feature/lidar_feature"],
-                                   agent.config))
+                                   agent.config, batch.get(f"feature/{PREVIOUS_LIDAR_KEY}")))
     return _candidate_set(tokens, parts)
 
 
@@ -91,8 +96,12 @@ def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, prog
     try:
         for features, _ in tqdm(DataLoader(dataset, batch_size=batch_size, shuffle=False), desc="candidates",
                                 unit="batch", disable=not progress):
+            if model.config.motion_lidar_frames_back and PREVIOUS_LIDAR_KEY not in features:
+                raise KeyError(f"collect_from_cache: motion_lidar_frames_back="
+                               f"{model.config.motion_lidar_frames_back} and the cache has no {PREVIOUS_LIDAR_KEY!r} "
+                               "(build it with the same motion_lidar_frames_back)")
             parts.append(_batch_arrays(model(features), features["status_feature"], features["lidar_feature"],
-                                       model.config))
+                                       model.config, features.get(PREVIOUS_LIDAR_KEY)))
     finally:
         model.train(was_training)
     return _candidate_set(dataset.tokens, parts)

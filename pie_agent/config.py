@@ -98,6 +98,8 @@ class PIEConfig:
     drivable_check: bool = False  # pie_agent.model.drivable_check
     drivable_check_threshold: float = 0.5  # a footprint point is off when P(road|centre line|vehicle) < this
     candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
+    # > 0: also read the LiDAR of the frame this many steps (0.5 s) back, for the re-ranker's motion features
+    motion_lidar_frames_back: int = 0  # pie_agent.lidar_motion; 0 = the current frame only (the paper's input)
     # ---- camera colours projected onto the ground plane as 4 more LiDAR-branch channels (not in the paper) ----
     ground_projection: bool = False  # pie_agent.ground_projection
     ground_height: float = 0.0  # z of the road surface in the ego frame (metres)
@@ -160,6 +162,8 @@ class PIEConfig:
                 bad("candidate_scorer_path", "must be a path string or None")
             if not self.diffusion_head or self.drivable_check:
                 bad("candidate_scorer_path", "needs the diffusion head's candidates and excludes drivable_check")
+        if not isinstance(self.motion_lidar_frames_back, int) or not 0 <= self.motion_lidar_frames_back <= 3:
+            bad("motion_lidar_frames_back", "must be an integer in [0, 3] (NAVSIM's 4 history frames)")
         if not 0.0 < self.drivable_check_threshold < 1.0:
             bad("drivable_check_threshold", "must be a probability in (0, 1)")
         top = (self.inference_steps - 1) * self.inference_step_ratio

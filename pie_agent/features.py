@@ -7,7 +7,10 @@ paper), no mean/std normalisation. ``lidar_feature`` (1, R, R) float32: 2-D hist
 0.2 < z < 100 m over x (rows) and y (columns) in [-bev_radius, bev_radius], counts clipped at 5, divided by 5.
 ``status_feature`` (8,) float32: driving command one-hot (4), velocity (2), acceleration (2).
 With ``config.ground_projection`` also ``ground_feature`` (4, R, R) uint8: the three cameras' colours on the ground
-plane over the LiDAR grid, plus visibility (:mod:`pie_agent.ground_projection`).
+plane over the LiDAR grid, plus visibility (:mod:`pie_agent.ground_projection`). With
+``config.motion_lidar_frames_back`` = n > 0 also ``previous_lidar_feature`` (1, R, R) float32: the same histogram
+of the LiDAR n frames earlier, moved into the current ego frame (:func:`previous_lidar_histogram`; only the
+re-ranker's motion features read it, :mod:`pie_agent.lidar_motion`).
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched s
 # Transfuser's crops of 1920x1080 images, as fractions so other image sizes are cropped alike.
 CROP_ROWS_FRACTION = 28.0 / 1080.0
 CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
+PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.motion_lidar_frames_back > 0
 LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
 LIDAR_HIST_MAX_PER_PIXEL = 5
 
@@ -59,6 +63,31 @@ def lidar_bev_histogram(points: np.ndarray, resolution: int, radius: float) -> n
     return hist[None].astype(np.float32)
 
 
+def to_current_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(>=3, N) cloud in an earlier frame's ego frame and that frame's (3,) ego pose (x, y, heading) in the current
+    ego frame (``AgentInput.ego_statuses[i].ego_pose``) -> (3, N) the same points in the current ego frame."""
+    points = np.asarray(points, dtype=np.float64)
+    x, y, heading = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+    cos, sin = np.cos(heading), np.sin(heading)
+    return np.stack([x + cos * points[0] - sin * points[1], y + sin * points[0] + cos * points[1], points[2]])
+
+
+def previous_lidar_histogram(agent_input, frames_back: int, resolution: int, radius: float) -> np.ndarray:
+    """The LiDAR histogram (:func:`lidar_bev_histogram`, (1, R, R) float32) of the history frame
+    ``frames_back`` steps before the current one, its points moved into the current ego frame. ValueError if that
+    frame is not in the input or has no cloud (the agent's sensor config must request it)."""
+    frames = len(agent_input.lidars)
+    if not 1 <= frames_back < frames:
+        raise ValueError(f"motion LiDAR: frames_back={frames_back}, the agent input has {frames} history frames "
+                         f"(need 1 <= frames_back <= {frames - 1})")
+    lidar = agent_input.lidars[-1 - frames_back]
+    if lidar is None or getattr(lidar, "lidar_pc", None) is None:
+        raise ValueError(f"motion LiDAR: history frame {frames - 1 - frames_back} has no lidar_pc; the agent's "
+                         f"get_sensor_config() must request lidar_pc there (motion_lidar_frames_back={frames_back})")
+    points = to_current_frame(lidar.lidar_pc, agent_input.ego_statuses[-1 - frames_back].ego_pose)
+    return lidar_bev_histogram(points, resolution, radius)
+
+
 def status_vector(ego_status) -> np.ndarray:
     """EgoStatus -> (8,) float32 = [driving_command (4), ego_velocity (2), ego_acceleration (2)]."""
     return np.concatenate([
@@ -90,7 +119,8 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         # The sizes are in the name so caches of different presets never mix (the cache key is only this name).
         c = self._config
         name = f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
-        return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "")
+        return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "") + \
+            (f"_motion{c.motion_lidar_frames_back}" if c.motion_lidar_frames_back else "")
 
     def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
         c = self._config
@@ -108,8 +138,11 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         if c.ground_projection:
             features[GROUND_KEY] = torch.from_numpy(
                 ground_feature(cameras, c.lidar_resolution, c.bev_radius, c.ground_height))
+        if c.motion_lidar_frames_back:
+            features[PREVIOUS_LIDAR_KEY] = torch.from_numpy(previous_lidar_histogram(
+                agent_input, c.motion_lidar_frames_back, c.lidar_resolution, c.bev_radius))
         return features
 
 
-__all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "status_vector",
-           "CAMERA_ORDER"]
+__all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "previous_lidar_histogram",
+           "to_current_frame", "PREVIOUS_LIDAR_KEY", "status_vector", "CAMERA_ORDER"]

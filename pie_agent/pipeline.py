@@ -37,7 +37,8 @@ TRAINED = {"ego_status_mlp": "ego_status_mlp_agent", "pie": "pie_agent_small"}  
 SMALL_SPLIT_TOKENS = 100  # below this, scoring/caching run in-process: a spawned pool's start-up costs more
 CORE_STEPS = 9
 # PIEConfig fields that the pipeline itself sets (--pie-config refuses them)
-PIPELINE_SET_FIELDS = {"anchor_path": "the anchors step", "lr": "--pie-lr"}
+PIPELINE_SET_FIELDS = {"anchor_path": "the anchors step", "lr": "--pie-lr",
+                       "motion_lidar_frames_back": "--motion-lidar-frames-back"}
 
 
 def yaml_config_fields() -> List[str]:
@@ -74,6 +75,7 @@ class PipelineConfig:
     pie_keep_checkpoints: bool = False  # keep every epoch's checkpoint of PIE's training (learning curve)
     ego_epochs: int = 50
     scorer_world_scenes: int = 0  # > 0: the re-ranker also learns from a second world of this many scenes
+    motion_lidar_frames_back: int = 0  # > 0: the re-ranker also reads that earlier LiDAR frame (pie_agent.lidar_motion)
 
     def __post_init__(self) -> None:
         if self.train_scenes < 1 or self.test_scenes < 1:
@@ -84,6 +86,9 @@ class PipelineConfig:
             raise ValueError(f"--pie-minutes must be positive, got {self.pie_minutes}")
         if self.scorer_world_scenes < 0:
             raise ValueError(f"--scorer-world-scenes must be >= 0, got {self.scorer_world_scenes}")
+        if not 0 <= self.motion_lidar_frames_back <= 3:
+            raise ValueError(f"--motion-lidar-frames-back must be in [0, 3] (4 history frames), got "
+                             f"{self.motion_lidar_frames_back}")
         if self.pie_gradient_clip < 0:
             raise ValueError(f"--pie-gradient-clip must be >= 0, got {self.pie_gradient_clip}")
         if self.pie_precision not in ("auto", *PRECISIONS):

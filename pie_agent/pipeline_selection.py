@@ -19,6 +19,7 @@ it has fitted.
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -27,6 +28,7 @@ import numpy as np
 from pie_agent.pipeline import PipelineConfig, TRAINED, scoring_pool, split_filter, test_loader, test_split
 
 SCORER_WORLD_SEED_OFFSET = 1  # the scorer world's generator seed is the main world's + 1: other logs, same maps
+ENSEMBLE_MEMBERS = 3  # seeds of the ``learned_ensemble`` pick (session 11: +0.8 test / +1.0 CV over one fit)
 
 
 def scorer_world_root(cfg: PipelineConfig) -> Path:
@@ -81,6 +83,17 @@ def scorer_world_split(cfg: PipelineConfig) -> Any:
     return SceneSplit(navsim_log_path=str(root / "navsim_logs" / "synthetic"), scene_filter=split_filter(root, "train"))
 
 
+def training_loader(cfg: PipelineConfig, tokens, sensor_config):
+    """SceneLoader over the given training tokens (for inputs the feature cache lacks, e.g. the motion LiDAR)."""
+    from hydra.utils import instantiate
+
+    from navsim_ext.compat import SceneLoader
+
+    scene_filter = instantiate({**split_filter(cfg.root, "train"), "tokens": list(tokens)})
+    return SceneLoader(cfg.root / "navsim_logs" / "synthetic", cfg.root / "sensor_blobs" / "synthetic", scene_filter,
+                       sensor_config=sensor_config)
+
+
 def training_split(cfg: PipelineConfig, tokens) -> Any:
     """SceneSplit of the given training tokens (the train split's filter narrowed to them)."""
     from navsim_ext.evaluation import SceneSplit
@@ -118,13 +131,20 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     scenes follow the training scenes in the fit - so the fit's held-out tenth (the last scenes) is scorer-world
     scenes, which PIE has not trained on either."""
     from navsim_ext.training.dataset import CacheOnlyDataset
-    from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES, choose, fit_scorer, save_scorer
+    from pie_agent.features import PIEFeatureBuilder
+    from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, fit_ensemble, \
+        fit_scorer, save_scorer
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache, \
         score_candidates, selection_report
 
     first = next(iter(agents.values()))
-    builders = (first.get_feature_builders(), first.get_target_builders())
+    # PIE's training cache, written without the motion LiDAR (the builder's name says which inputs a cache holds)
+    builders = ([PIEFeatureBuilder(dataclasses.replace(first.config, motion_lidar_frames_back=0))],
+                first.get_target_builders())
     cache = CacheOnlyDataset(cfg.work / f"cache_{TRAINED['pie']}", *builders, show_progress=False)
+    if not cache.tokens:
+        raise FileNotFoundError(f"{cfg.work / ('cache_' + TRAINED['pie'])}: no cached training scene of "
+                                f"{builders[0][0].get_unique_name()}")
     logs = cache.log_names[:: max(1, len(cache.log_names) // scorer_scenes)][:scorer_scenes]  # spread over logs
     train = CacheOnlyDataset(cfg.work / f"cache_{TRAINED['pie']}", *builders, show_progress=False, log_names=logs)
     split = training_split(cfg, train.tokens)
@@ -136,9 +156,13 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         world_loader, world_split = scorer_world_loader(cfg, first.get_sensor_config()), scorer_world_split(cfg)
         world_worker = scoring_pool(cfg, len(world_loader.tokens))
         _build_metric_cache(world_split, world_cache, world_worker, cfg.workers, "the scorer world")
+    motion = bool(cfg.motion_lidar_frames_back)
+    train_loader = training_loader(cfg, train.tokens, first.get_sensor_config()) if motion else None
     loader, report = None, {}
     for label, agent in agents.items():
-        found = collect_from_cache(agent.model, train, seed=cfg.seed)
+        # the feature cache holds the current frame only: with the motion LiDAR the scenes are read again
+        found = collect_candidates(agent, train_loader, train.tokens, seed=cfg.seed) if motion else \
+            collect_from_cache(agent.model, train, seed=cfg.seed)
         epdms = score_candidates(found, cfg.work / f"candidates_{label}_train", str(train_cache), split, worker,
                                  cfg.workers, resume)
         train_work, test_work = cfg.work / f"candidates_{label}_train", cfg.work / f"candidates_{label}"
@@ -156,10 +180,15 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         fit = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed)
         with_heads = fit_scorer(fit_set["features"], fit_set["epdms"], seed=cfg.seed, subscores=fit_set["subscores"],
                                 selection="sum")
+        ensemble = fit_ensemble(fit_set["features"], fit_set["epdms"], members=ENSEMBLE_MEMBERS, seed=cfg.seed)
         scenes = len(fit_set["epdms"])
         scorer_path = save_scorer(fit.scorer, train_work / "candidate_scorer.pt", inference=label, scenes=scenes)
         heads_path = save_scorer(with_heads.scorer, train_work / "candidate_scorer_subscores.pt", inference=label,
                                  scenes=scenes)
+        save_scorer(ensemble.scorer, train_work / "candidate_scorer_ensemble.pt", inference=label, scenes=scenes)
+        # the same candidates without the motion columns (a prefix of the layout): what the earlier frame adds
+        base = fit_scorer(fit_set["features"][..., :len(FEATURE_NAMES)], fit_set["epdms"], seed=cfg.seed) \
+            if motion else None
         loader = loader or test_loader(cfg, agent.get_sensor_config())
         test = collect_candidates(agent, loader, loader.tokens, seed=cfg.seed)
         test_epdms = score_candidates(test, test_work, str(cfg.work / "metric_cache_v2"), test_split(cfg),
@@ -167,19 +196,23 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         save_set(test_work / "test_set.npz", test, test_epdms,
                  candidate_metrics(test_work, test.tokens, test_epdms.shape[1], SUBSCORE_NAMES))
         learned, learned_heads = choose(fit.scorer, test.features), choose(with_heads.scorer, test.features)
+        picks = {"learned": learned, "learned_subscores": learned_heads,
+                 "learned_ensemble": choose(ensemble.scorer, test.features)}
+        if base is not None:
+            picks["learned_without_motion"] = choose(base.scorer, test.features[..., :len(FEATURE_NAMES)])
         report[label] = {
-            **selection_report(test_epdms, test.scores, test.off_drivable,
-                               picks={"learned": learned, "learned_subscores": learned_heads}),
+            **selection_report(test_epdms, test.scores, test.off_drivable, picks=picks),
             "learned_on_training_scenes": {
                 **_set_summary(fit_set),
                 "held_out_pick_best": max(fit.history["val_pick_epdms"], default=None),
                 "held_out_pick_best_subscores": max(with_heads.history["val_pick_epdms"], default=None),
-                "epochs": len(fit.history["train_loss"]), "features": list(FEATURE_NAMES), "path": scorer_path,
+                "epochs": len(fit.history["train_loss"]), "features": list(feature_layout(fit_set["features"].shape[-1])),
+                "path": scorer_path,
                 "path_subscores": heads_path,
                 **({"training_split": _set_summary({"epdms": epdms, "scores": found.scores}),
                     "scorer_world": _set_summary(world_set)} if world_set is not None else {})}}
-        np.savez(test_work / "matrix.npz", test_epdms=test_epdms, learned=learned, learned_subscores=learned_heads,
-                 scores=test.scores, off=test.off_drivable, tokens=np.asarray(test.tokens))
+        np.savez(test_work / "matrix.npz", test_epdms=test_epdms, **picks, scores=test.scores, off=test.off_drivable,
+                 tokens=np.asarray(test.tokens))
     return report
 
 
@@ -195,12 +228,13 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     from pie_agent.pipeline import pie_agent_config
 
     inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
+    motion = {"motion_lidar_frames_back": cfg.motion_lidar_frames_back} if cfg.motion_lidar_frames_back else {}
 
     def run(resume: bool) -> Dict[str, Any]:
         agents = {}
         for label, start in inferences.items():
             agents[label] = PIEAgent(config=pie_agent_config(cfg, core["anchors"]["path"],
-                                                             inference_start_timestep=start),
+                                                             inference_start_timestep=start, **motion),
                                      checkpoint_path=core["training"]["pie"]["checkpoint"])
             agents[label].initialize()
         return candidate_selection_step(cfg, agents, scorer_scenes, resume)
@@ -208,6 +242,7 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
     owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
     settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
+    settings.update(motion)  # only when set: earlier work folders keep their keys
     upstream = ["train_pie", "metric_caches"]
     if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs
         world = {k: getattr(cfg, k) for k in ("scorer_world_scenes", "seed", "image_size", "sensor_frames")}
@@ -230,6 +265,6 @@ def _build_metric_cache(split, path: Path, worker: str, workers: int, what: str)
                            f"{dict(list(built['failed'].items())[:3])}")
 
 
-__all__ = ["candidate_selection_step", "run_candidate_selection", "training_split", "save_set", "stack_sets",
+__all__ = ["candidate_selection_step", "run_candidate_selection", "training_split", "training_loader", "save_set", "stack_sets",
            "generate_scorer_world", "scorer_world_root", "scorer_world_loader", "scorer_world_split",
            "SCORER_WORLD_SEED_OFFSET"]

@@ -21,12 +21,12 @@ def _bench():
     return candidate_scorer_variants
 
 
-def _scored_set(rng, scenes: int, k: int = 4, prefix: str = "s"):
-    """Scenes where the candidate with the largest feature 0 is the only good one; the head scores at random."""
+def _scored_set(rng, scenes: int, k: int = 4, prefix: str = "s", names=None, good: int = 0):
+    """Scenes where the candidate with the largest feature ``good`` is the only good one; the head scores at random."""
     from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES
 
-    features = rng.normal(size=(scenes, k, len(FEATURE_NAMES))).astype(np.float32)
-    epdms = (features[..., 0] == features[..., 0].max(axis=1, keepdims=True)).astype(np.float64)
+    features = rng.normal(size=(scenes, k, len(names or FEATURE_NAMES))).astype(np.float32)
+    epdms = (features[..., good] == features[..., good].max(axis=1, keepdims=True)).astype(np.float64)
     return {"tokens": np.array([f"{prefix}{i:03d}" for i in range(scenes)]),
             "candidates": np.zeros((scenes, k, 8, 3)), "scores": rng.random((scenes, k)).astype(np.float32),
             "off_drivable": np.zeros((scenes, k), dtype=np.int64), "features": features, "epdms": epdms,
@@ -66,3 +66,30 @@ def test_bench_fits_on_training_plus_world_scenes(tmp_path):
              **{**_scored_set(rng, 3), "features": np.zeros((3, 4, 5), dtype=np.float32)})
     with pytest.raises(ValueError, match="holds 5 features"):
         bench.load_sets(tmp_path, "t0", "unused.ckpt", "small")
+
+
+def test_motion_sets_add_the_fits_without_the_motion_columns(tmp_path):
+    from pie_agent.candidate_scorer import FEATURE_NAMES, MOTION_FEATURE_NAMES
+
+    bench = _bench()
+    assert len(bench.columns({}, len(MOTION_FEATURE_NAMES))) == len(MOTION_FEATURE_NAMES)
+    kept = bench.columns(bench.MOTION_VARIANTS["listwise_t0.5_no_motion"], len(MOTION_FEATURE_NAMES))
+    assert np.array_equal(kept, np.arange(len(FEATURE_NAMES)))  # the old layout is the prefix
+    with pytest.raises(ValueError, match="7 features"):
+        bench.columns({}, 7)
+    rng = np.random.default_rng(1)
+    good = MOTION_FEATURE_NAMES.index("static_min_clearance")  # only a motion column tells the good candidate
+    runs = tmp_path / "runs"
+    for folder, file, scenes, prefix in (("candidates_t0_train", "training_set.npz", 300, "a"),
+                                         ("candidates_t0", "test_set.npz", 60, "t")):
+        (runs / folder).mkdir(parents=True)
+        np.savez(runs / folder / file, **_scored_set(rng, scenes, prefix=prefix, names=MOTION_FEATURE_NAMES,
+                                                     good=good))
+    out = tmp_path / "variants.json"
+    assert bench.main(["--work", str(tmp_path), "--seeds", "1", "--folds", "2", "--threads", "1",
+                       "--variants", "listwise_t0.5_no_motion", "--out", str(out)]) == 0
+    variants = json.loads(out.read_text())["variants"]
+    assert set(variants) == {"listwise_t0.5", "listwise_t0.5_no_motion"}
+    # without the motion columns the good candidate is a guess (1 in 4); with them the fit finds it far more often
+    assert variants["listwise_t0.5_no_motion"]["test_epdms_mean"] < 45
+    assert variants["listwise_t0.5"]["test_epdms_mean"] > variants["listwise_t0.5_no_motion"]["test_epdms_mean"] + 15

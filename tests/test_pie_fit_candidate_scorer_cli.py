@@ -78,3 +78,29 @@ def test_fit_cli_refuses_bad_input(caches, tmp_path):
     (tmp_path / "empty_metric").mkdir()
     with pytest.raises(FileNotFoundError, match="empty_metric: no metadata"):
         main([*base, "--metric-cache", str(tmp_path / "empty_metric")])
+
+
+def test_fit_cli_with_the_motion_lidar(caches, capsys):
+    from navsim_ext.training.dataset import Dataset
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import MOTION_FEATURE_NAMES
+    from pie_agent.cli.fit_candidate_scorer import main
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    motion = {**TINY, "motion_lidar_frames_back": 2}
+    agent = PIEAgent(config=motion, require_map=True)
+    loader = world_loader(synthetic_world(), agent.get_sensor_config())
+    Dataset(loader, agent.get_feature_builders(), agent.get_target_builders(),
+            cache_path=str(caches / "features_motion"), show_progress=False).cache_dataset()
+    out = caches / "motion.pt"
+    args = ["--checkpoint", str(caches / "pie.pt"), "--preset", "tiny", "--metric-cache", str(caches / "metric"),
+            "--inference-start", "0", "--epochs", "5", "--work", str(caches / "work"), "--out", str(out),
+            "--motion-lidar-frames-back", "2"]
+    assert main([*args, "--feature-cache", str(caches / "features_motion")]) == 0
+    capsys.readouterr()
+    assert torch.load(out, weights_only=True)["feature_names"] == list(MOTION_FEATURE_NAMES)
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(out), motion_lidar_frames_back=2))
+    assert model._candidate_scorer.net[0].in_features == len(MOTION_FEATURE_NAMES)
+    with pytest.raises(SystemExit, match="motion_lidar_frames_back=2"):  # the plain cache lacks the earlier frame
+        main([*args, "--feature-cache", str(caches / "features")])

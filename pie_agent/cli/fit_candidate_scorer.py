@@ -5,7 +5,9 @@ the training scenes) and a v2 metric cache of (some of) those scenes (``pie-navs
 ``run_metric_caching.py``). Every candidate of up to ``--scenes`` cached scenes is scored with our PDM scorer,
 the re-ranker is fitted on the scores and written to ``--out``; use it with
 ``+agent.config.candidate_scorer_path=<out>`` (and the same ``inference_start_timestep``). ``--subscores`` also
-fits heads for the EPDMS sub-scores and ranks by them and the listwise logit together.
+fits heads for the EPDMS sub-scores and ranks by them and the listwise logit together. ``--motion-lidar-frames-back
+N`` adds the motion LiDAR features (cache built with ``agent.config.motion_lidar_frames_back=N``; the agent then
+needs the same setting).
 
     python -m pie_agent.cli.fit_candidate_scorer --checkpoint exp/pie/checkpoints/last.ckpt \
         --feature-cache exp/training_cache --metric-cache exp/metric_cache_train --inference-start 0 \
@@ -58,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--selection", choices=SELECTIONS, default=None,
                         help="what ranks the candidates: listwise logit, composed sub-scores, or both added "
                              "(default: sum with --subscores, else listwise)")
+    parser.add_argument("--motion-lidar-frames-back", type=int, default=None, metavar="N",
+                        help="also fit on the motion LiDAR features (the LiDAR N frames back; pie_agent.lidar_motion): "
+                             "the feature cache must be built with agent.config.motion_lidar_frames_back=N")
     parser.add_argument("--epochs", type=int, default=300)
     parser.add_argument("--members", type=int, default=1,
                         help="fit this many seeds (--seed, --seed + 1, ...) that rank together: one ensemble file")
@@ -87,11 +92,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     values = choose_config(args)
     if args.inference_start is not None:
         values["inference_start_timestep"] = args.inference_start
+    if args.motion_lidar_frames_back is not None:
+        values["motion_lidar_frames_back"] = args.motion_lidar_frames_back
     agent = PIEAgent(config=values, checkpoint_path=args.checkpoint)
     agent.initialize()
     if not agent.config.diffusion_head:
         raise SystemExit(f"{args.checkpoint}: the re-ranker needs the diffusion head's candidates")
     cached = CacheOnlyDataset(args.feature_cache, agent.get_feature_builders(), [], show_progress=False)
+    if not cached.tokens:
+        name = agent.get_feature_builders()[0].get_unique_name()
+        raise SystemExit(f"{args.feature_cache}: no cached scene with the features {name}" + (
+            f" (the motion LiDAR needs a cache built with agent.config.motion_lidar_frames_back="
+            f"{agent.config.motion_lidar_frames_back})" if agent.config.motion_lidar_frames_back else ""))
     scored = PDMBackend("v2").cache_index(args.metric_cache)
     tokens = sorted(t for t in cached.tokens if t in scored)
     if len(tokens) < 2:

@@ -15,6 +15,7 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
+from pie_agent.features import PREVIOUS_LIDAR_KEY
 from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.diffusion_head import TruncatedDiffusionHead
@@ -82,9 +83,12 @@ class PIEModel(nn.Module):
         # so PIE checkpoints load with or without it.
         self._candidate_scorer = None
         if config.candidate_scorer_path is not None:
-            from pie_agent.candidate_scorer import load_scorer  # lazy: only this option needs it
+            from pie_agent.candidate_scorer import load_scorer, reads_motion  # lazy: only this option needs it
 
             self.__dict__["_candidate_scorer"] = load_scorer(config.candidate_scorer_path)
+            if reads_motion(self._candidate_scorer) and not config.motion_lidar_frames_back:
+                raise ValueError(f"candidate scorer file {config.candidate_scorer_path} reads the motion LiDAR "
+                                 "features: set PIEConfig.motion_lidar_frames_back to the frames it was fitted with")
 
     # ------------------------------------------------------------------ inputs
     def _check_features(self, features: Dict[str, torch.Tensor]) -> None:
@@ -149,10 +153,11 @@ class PIEModel(nn.Module):
         keyval = keyval + self.keyval_embedding.weight.unsqueeze(0)
         queries = self.query_embedding.weight.unsqueeze(0).expand(b, -1, -1)
         decoded = self.decoder(queries, keyval)
-        return self._heads(decoded, keyval, bev_feature, status, lidar)
+        return self._heads(decoded, keyval, bev_feature, status, lidar, features.get(PREVIOUS_LIDAR_KEY))
 
     def _heads(self, decoded: Dict[str, torch.Tensor], keyval: torch.Tensor, bev_feature: torch.Tensor,
-               status: torch.Tensor, lidar: torch.Tensor) -> Dict[str, torch.Tensor]:
+               status: torch.Tensor, lidar: torch.Tensor,
+               previous_lidar: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
         """Decoder outputs -> perception, velocity, action and trajectory predictions (the prediction dict)."""
         c = self.config
         out, n_plan = decoded["output"], self.num_planning_queries
@@ -181,7 +186,7 @@ class PIEModel(nn.Module):
             if c.drivable_check and not self.training:
                 self._check_drivable(pred)
             if self._candidate_scorer is not None and not self.training:
-                self._rerank(pred, status, lidar)
+                self._rerank(pred, status, lidar, previous_lidar)
             pred["anchors"] = anchors
             pred["anchor_set"] = action_index
         else:
@@ -191,13 +196,20 @@ class PIEModel(nn.Module):
             else status.new_zeros(())
         return pred
 
-    def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor) -> None:
+    def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
+                previous_lidar: Optional[torch.Tensor]) -> None:
         """Re-pick ``trajectory`` / ``trajectory_mode`` by the learned candidate scorer (not in the paper); the
         head's own pick stays as ``trajectory_mode_unchecked``."""
-        from pie_agent.candidate_scorer import candidate_features
+        from pie_agent.candidate_scorer import candidate_features, reads_motion
 
-        features = candidate_features(pred, status, lidar, self.config.bev_radius,
-                                      self.config.drivable_check_threshold)
+        if not reads_motion(self._candidate_scorer):
+            previous_lidar = None
+        elif previous_lidar is None:
+            raise KeyError(f"PIEModel: the candidate scorer reads the motion LiDAR features and the feature dict lacks "
+                           f"{PREVIOUS_LIDAR_KEY!r} (build features with PIEConfig.motion_lidar_frames_back > 0)")
+        features = candidate_features(pred, status, lidar.float(), self.config.bev_radius,
+                                      self.config.drivable_check_threshold,
+                                      previous_lidar=None if previous_lidar is None else previous_lidar.float())
         with torch.no_grad():
             mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
         rows = torch.arange(len(mode), device=mode.device)
