@@ -5,14 +5,15 @@ one. :mod:`pie_agent.candidate_selection` shows that the best of the K would sco
 module learns to pick by the *driving score* instead: each candidate gets a few features computed from the
 network's own outputs and inputs only (head score, the BEV head's drivable check and the margin to its road edge,
 progress, speed / acceleration / jerk / yaw rate against the ego status, clearance to the predicted agents moved at
-their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar_clearance`, and optionally to the returns an earlier frame shows static / moving,
-:mod:`pie_agent.lidar_motion`), and a small MLP is
-trained on training scenes, where every candidate was scored by the PDM scorer, with a listwise loss:
+their predicted velocity and to the current LiDAR returns, :mod:`pie_agent.lidar_clearance`, optionally also to the
+returns an earlier frame shows static / moving, :mod:`pie_agent.lidar_motion`), and a small MLP is trained on
+training scenes, where every candidate was scored by the PDM scorer, with a listwise loss:
 cross-entropy between softmax over the K predicted values and softmax(EPDMS / temperature). Optionally the
 same MLP also predicts each EPDMS sub-score (:data:`SUBSCORE_NAMES`, binary cross-entropy; Hydra-MDP's targets),
 and may rank by the EPDMS those predictions compose to (:func:`composed_epdms`); :func:`fit_ensemble` fits several
 seeds that rank together (:class:`ScorerEnsemble`, one file). At inference it needs no
-privileged input. Features: :data:`FEATURE_NAMES`; shapes in each docstring.
+privileged input. Features: :data:`FEATURE_NAMES` (:data:`MOTION_FEATURE_NAMES` with the motion LiDAR); shapes in
+each docstring.
 """
 from __future__ import annotations
 

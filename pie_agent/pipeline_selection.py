@@ -4,9 +4,13 @@ with ``scorer_world_scenes``, of a second synthetic world PIE never trained on (
 
 Per inference (the paper's t = 8 and each ``--inference-starts`` value): candidates of ``scorer_scenes`` training
 scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every candidate scored -> the
-re-ranker fitted on them, once on EPDMS alone (``learned``) and once also on the sub-scores, ranking by the two
-added (``learned_subscores``) -> the test candidates (scene loader) scored the same way -> one report with the
-head's pick, the rules of :mod:`pie_agent.candidate_selection`, the learned picks and the oracle. The features,
+re-ranker fitted on them, once on EPDMS alone (``learned``), once also on the sub-scores, ranking by the two
+added (``learned_subscores``), and as an ensemble of :data:`ENSEMBLE_MEMBERS` seeds (``learned_ensemble``) -> the
+test candidates (scene loader) scored the same way -> one report with the head's pick, the rules of
+:mod:`pie_agent.candidate_selection`, the learned picks and the oracle. With ``motion_lidar_frames_back`` the
+agents read an earlier LiDAR frame (:mod:`pie_agent.lidar_motion`), the training scenes come through a scene
+loader (the cache lacks that frame) and ``learned_without_motion`` refits the same candidates without the motion
+columns. The features,
 EPDMS and sub-scores of every set are kept (``training_set.npz`` / ``scorer_world_set.npz`` / ``test_set.npz``) for
 refits without rescoring.
 
