@@ -30,7 +30,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Dict, List
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
@@ -91,6 +91,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "--inference-starts value): EPDMS of a perfect selector vs the head's pick, and of a "
                         "re-ranker learned on scored candidates of --scorer-scenes training scenes")
     p.add_argument("--scorer-scenes", type=int, default=1000, help="training scenes of --candidate-oracle's re-ranker")
+    p.add_argument("--candidate-starts", default="", metavar="K,...",
+                   help="with --candidate-oracle: analyse only these inference starts (default: the paper's and each "
+                        "--inference-starts value); each costs a full candidate pass and its scoring")
     p.add_argument("--scorer-world-scenes", type=int, default=0,
                    help="with --candidate-oracle: the re-ranker also learns from a second synthetic world of this "
                         "many scenes (seed + 1, same maps; PIE does not train on it), <out>/scorer_world")
@@ -271,6 +274,14 @@ def fit_diagnosis(cfg, core: Dict[str, Any], runner, samples: int = 98) -> Dict[
                       upstream, [], run, title="trajectory fit and perception on training vs validation logs")
 
 
+def parse_starts(text: str, flag: str) -> List[int]:
+    """'0,4' -> [0, 4]; ValueError naming the flag for anything but comma-separated integers."""
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: expected comma-separated integers (inference start timesteps)") from None
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
@@ -296,12 +307,14 @@ def main(argv=None) -> int:
     if args.fresh and out.exists():
         remove_paths([out / "world", out / "runs", out / "steps", out / "scorer_world"], out)
     started, load_start = time.perf_counter(), os.getloadavg()
-    starts = [int(v) for v in args.inference_starts.split(",") if v.strip()]
+    starts = parse_starts(args.inference_starts, "--inference-starts")
+    candidate_starts = parse_starts(args.candidate_starts, "--candidate-starts") or \
+        [PIEConfig().inference_start_timestep, *starts]
     ema = args.pie_ema_decay is not None
     curve_every = args.learning_curve_every
     if curve_every < 0:
         raise ValueError(f"--learning-curve-every must be >= 0, got {curve_every}")
-    for flag in ("scorer_world_scenes", "motion_lidar_frames_back"):
+    for flag in ("scorer_world_scenes", "motion_lidar_frames_back", "candidate_starts"):
         if getattr(args, flag) and not args.candidate_oracle:
             raise ValueError(f"--{flag.replace('_', '-')} feeds --candidate-oracle's re-ranker: pass "
                              "--candidate-oracle too")
@@ -322,7 +335,7 @@ def main(argv=None) -> int:
         rows = {"pie": {}, **{f"pie_t{k}": {"inference_start_timestep": k} for k in starts}}
         checked = {f"{name}_drivable": {**v, "drivable_check": True} for name, v in rows.items()}
         ablation.update(pie_rows(cfg, core, checked, runner, "drivable_check_rows"))
-    selection = run_candidate_selection(cfg, core, runner, starts, args.scorer_scenes) \
+    selection = run_candidate_selection(cfg, core, runner, candidate_starts, args.scorer_scenes) \
         if args.candidate_oracle else None
     if selection:
         selection_differences(cfg, selection)

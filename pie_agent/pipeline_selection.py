@@ -2,7 +2,7 @@
 a learned re-ranker (:mod:`pie_agent.candidate_scorer`) trained on scored candidates of training scenes - and,
 with ``scorer_world_scenes``, of a second synthetic world PIE never trained on (:func:`generate_scorer_world`).
 
-Per inference (the paper's t = 8 and each ``--inference-starts`` value): candidates of ``scorer_scenes`` training
+Per inference (by default the paper's t = 8 and each ``--inference-starts`` value): candidates of ``scorer_scenes`` training
 scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every candidate scored -> the
 re-ranker fitted on them, once on EPDMS alone (``learned``), once also on the sub-scores, ranking by the two
 added (``learned_subscores``), and as an ensemble of :data:`ENSEMBLE_MEMBERS` seeds (``learned_ensemble``) -> the
@@ -224,14 +224,17 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
                             scorer_scenes: int) -> Dict[str, Any]:
     """Steps ``scorer_world`` (only with ``cfg.scorer_world_scenes``) and ``candidate_selection`` of
     ``bench/learning.py`` (``runner``: its :class:`pie_agent.pipeline_steps.StepRunner`, ``core``: its core outputs)
-    for the PIE checkpoint with the paper's inference and each start in ``starts``: every candidate of every test
+    for the PIE checkpoint with each inference start in ``starts`` (the bench's default: the paper's and each
+    ``--inference-starts`` value; ``--candidate-starts`` narrows it, the expensive part): every candidate of every test
     scene scored, the head's pick against a perfect selector and a learned re-ranker."""
     from pie_agent.agent import PIEAgent
     from pie_agent.candidate_scorer import FEATURE_NAMES
     from pie_agent.config import PIEConfig
     from pie_agent.pipeline import pie_agent_config
 
-    inferences = {f"t{k}": k for k in [PIEConfig().inference_start_timestep, *starts]}
+    if not starts:
+        raise ValueError("run_candidate_selection: no inference start to analyse")
+    inferences = {f"t{k}": k for k in starts}
     motion = {"motion_lidar_frames_back": cfg.motion_lidar_frames_back} if cfg.motion_lidar_frames_back else {}
 
     def run(resume: bool) -> Dict[str, Any]:

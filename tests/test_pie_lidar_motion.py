@@ -195,3 +195,21 @@ def test_pipeline_and_bench_settings_are_checked(tmp_path):
     with pytest.raises(ValueError, match="--candidate-oracle"):
         learning.main(["--out", str(tmp_path / "out"), "--motion-lidar-frames-back", "2"])
     assert not (tmp_path / "out" / "world").exists()  # refused before any work
+
+
+def test_bench_candidate_starts_are_parsed_and_need_the_oracle(tmp_path):
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    sys.path.insert(0, str(bench))
+    try:
+        import learning
+    finally:
+        sys.path.remove(str(bench))
+    assert learning.parse_starts("0, 4", "--x") == [0, 4] and learning.parse_starts("", "--x") == []
+    with pytest.raises(ValueError, match="--candidate-starts 'a'"):
+        learning.main(["--out", str(tmp_path / "out"), "--candidate-oracle", "--candidate-starts", "a"])
+    with pytest.raises(ValueError, match="--candidate-oracle"):
+        learning.main(["--out", str(tmp_path / "out"), "--candidate-starts", "0"])
+    assert not (tmp_path / "out" / "world").exists()  # refused before any work
