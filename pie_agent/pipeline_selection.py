@@ -2,8 +2,9 @@
 a learned re-ranker (:mod:`pie_agent.candidate_scorer`) trained on scored candidates of training scenes - and,
 with ``scorer_world_scenes``, of a second synthetic world PIE never trained on (:func:`generate_scorer_world`).
 
-Per inference (by default the paper's t = 8 and each ``--inference-starts`` value): candidates of ``scorer_scenes`` training
-scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every candidate scored -> the
+Per inference (by default the paper's t = 8 and each ``--inference-starts`` value): candidates of
+``scorer_scenes`` training scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every
+candidate scored -> the
 re-ranker fitted on them, once on EPDMS alone (``learned``), once also on the sub-scores, ranking by the two
 added (``learned_subscores``), and as an ensemble of :data:`ENSEMBLE_MEMBERS` seeds (``learned_ensemble``) -> the
 test candidates (scene loader) scored the same way -> one report with the head's pick, the rules of
