@@ -343,8 +343,7 @@ def main(argv=None) -> int:
         reranked = {f"pie{'' if label == paper else '_' + label}_reranked":
                     {"inference_start_timestep": int(label[1:]),
                      "candidate_scorer_path": report["learned_on_training_scenes"]["path"],
-                     **({"motion_lidar_frames_back": cfg.motion_lidar_frames_back} if cfg.motion_lidar_frames_back
-                        else {})}
+                     **cfg.reranker_agent_overrides()}
                     for label, report in selection.items()}
         ablation.update(pie_rows(cfg, core, reranked, runner, "reranked_rows", upstream="candidate_selection"))
     if args.mlp_head_ablation:

@@ -47,10 +47,8 @@ def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: to
                               config.drivable_check_threshold)
     return {"candidates": pred["trajectory_candidates"].double().cpu().numpy(),
             "scores": pred["trajectory_scores"].float().cpu().numpy(), "off_drivable": off.cpu().numpy(),
-            "features": candidate_features(pred, status, lidar.float(), config.bev_radius,
-                                           config.drivable_check_threshold,
-                                           previous_lidar=None if previous_lidar is None else
-                                           previous_lidar.float()).numpy()}
+            "features": candidate_features(pred, status, lidar, config.bev_radius, config.drivable_check_threshold,
+                                           previous_lidar=previous_lidar).numpy()}
 
 
 def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) -> CandidateSet:

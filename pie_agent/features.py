@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import torch
 
+from navsim_ext.common.se2 import relative_to_absolute_poses
 from navsim_ext.compat import AbstractFeatureBuilder, AgentInput
 from pie_agent.config import PIEConfig
 from pie_agent.ground_projection import GROUND_KEY, ground_feature
@@ -67,9 +68,9 @@ def to_current_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """(>=3, N) cloud in an earlier frame's ego frame and that frame's (3,) ego pose (x, y, heading) in the current
     ego frame (``AgentInput.ego_statuses[i].ego_pose``) -> (3, N) the same points in the current ego frame."""
     points = np.asarray(points, dtype=np.float64)
-    x, y, heading = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
-    cos, sin = np.cos(heading), np.sin(heading)
-    return np.stack([x + cos * points[0] - sin * points[1], y + sin * points[0] + cos * points[1], points[2]])
+    planar = np.stack([points[0], points[1], np.zeros_like(points[0])], axis=-1)  # as (N, 3) poses of heading 0
+    moved = relative_to_absolute_poses(np.asarray(pose, dtype=np.float64).reshape(3), planar)
+    return np.stack([moved[:, 0], moved[:, 1], points[2]])
 
 
 def previous_lidar_histogram(agent_input, frames_back: int, resolution: int, radius: float) -> np.ndarray:

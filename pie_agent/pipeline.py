@@ -105,6 +105,11 @@ class PipelineConfig:
         if self.sensor_frames not in ("all", "history"):
             raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
 
+    def reranker_agent_overrides(self) -> Dict[str, Any]:
+        """PIEConfig fields of the agents that collect or use the re-ranker's candidates (not PIE's training):
+        ``motion_lidar_frames_back`` when set, else nothing."""
+        return {"motion_lidar_frames_back": self.motion_lidar_frames_back} if self.motion_lidar_frames_back else {}
+
     @property
     def root(self) -> Path:
         return Path(self.out).resolve() / "world"

@@ -236,7 +236,7 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     if not starts:
         raise ValueError("run_candidate_selection: no inference start to analyse")
     inferences = {f"t{k}": k for k in starts}
-    motion = {"motion_lidar_frames_back": cfg.motion_lidar_frames_back} if cfg.motion_lidar_frames_back else {}
+    motion = cfg.reranker_agent_overrides()
 
     def run(resume: bool) -> Dict[str, Any]:
         agents = {}

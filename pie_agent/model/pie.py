@@ -207,9 +207,8 @@ class PIEModel(nn.Module):
         elif previous_lidar is None:
             raise KeyError(f"PIEModel: the candidate scorer reads the motion LiDAR features and the feature dict lacks "
                            f"{PREVIOUS_LIDAR_KEY!r} (build features with PIEConfig.motion_lidar_frames_back > 0)")
-        features = candidate_features(pred, status, lidar.float(), self.config.bev_radius,
-                                      self.config.drivable_check_threshold,
-                                      previous_lidar=None if previous_lidar is None else previous_lidar.float())
+        features = candidate_features(pred, status, lidar, self.config.bev_radius,
+                                      self.config.drivable_check_threshold, previous_lidar=previous_lidar)
         with torch.no_grad():
             mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
         rows = torch.arange(len(mode), device=mode.device)
