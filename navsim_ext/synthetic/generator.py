@@ -27,7 +27,7 @@ from navsim_ext.synthetic.cameras import build_rig
 from navsim_ext.synthetic.layouts import MAP_NAMES, SIGNAL_CYCLE_S, build_town
 from navsim_ext.synthetic.lidar import LidarPattern, cast_lidar
 from navsim_ext.synthetic.render import render_cameras
-from navsim_ext.synthetic.scenario import plan_log
+from navsim_ext.synthetic.scenario import LEAD_BRAKING, plan_log
 from navsim_ext.synthetic.scene_stats import scene_flags
 from navsim_ext.synthetic.scenery import scenery_for
 from navsim_ext.synthetic.world import SIM_DT, simulate
@@ -42,6 +42,7 @@ PRE_ROLL_S = 2.0  # simulated before the first logged frame so traffic is settle
 BASE_TIME_S = 1626400000  # 2021-07-16, the era of nuPlan's logs
 ANNOTATION_RANGE_M = 100.0
 LIGHT_RANGE_M = 150.0
+WHAT_IF_STREAM = 1  # third seed word of the side stream plan_log draws what-if lead brakes from
 NAME_COLORS = {"pedestrian": None, "bicycle": (30, 30, 170), "traffic_cone": (0, 110, 255),
                "barrier": (50, 60, 210), "czone_sign": (0, 140, 255), "generic_object": (60, 90, 120)}
 
@@ -62,6 +63,13 @@ class GeneratorConfig:
     test_logs: Optional[int] = None  # exactly this many test logs (smallest split hash) instead of test_fraction
     test_maps: Tuple[str, ...] = ()
     sensor_frames: str = "all"  # "history": only frames that are a history frame of some scene window
+    # whether each log's lead vehicle brakes after the current frame (scenario.LEAD_BRAKING): "flipped" writes the
+    # same logs with the other future of the lead, for what-if scoring (bench/lead_braking_what_if.py)
+    lead_braking: str = "as_drawn"
+
+    def __post_init__(self):
+        if self.lead_braking not in LEAD_BRAKING:
+            raise ValueError(f"GeneratorConfig.lead_braking: {self.lead_braking!r}, expected one of {LEAD_BRAKING}")
 
     @property
     def num_logs(self) -> int:
@@ -115,7 +123,9 @@ def generate_log(cfg: GeneratorConfig, log_index: int, map_root: Optional[str] =
     n_frames = FRAMES_PER_SCENE * cfg.scenes_per_log
     duration = PRE_ROLL_S + FRAME_DT_S * (n_frames - 1)
     now_s = PRE_ROLL_S + FRAME_DT_S * (NUM_HISTORY_FRAMES - 1)
-    plan = plan_log(api, rng, duration, now_s)
+    # a side stream for what-if brakes, so the main stream (and every other choice of the log) stays as drawn
+    what_if = np.random.default_rng([cfg.seed, log_index, WHAT_IF_STREAM])
+    plan = plan_log(api, rng, duration, now_s, lead_braking=cfg.lead_braking, what_if_rng=what_if)
     t0_us = log_timing(cfg, log_index, plan, api)
     result = simulate(plan, api, t0_us * 1e-6, duration)
 
@@ -173,7 +183,10 @@ def generate_log(cfg: GeneratorConfig, log_index: int, map_root: Optional[str] =
                      "site": plan.info["site"], "route_turn": plan.info.get("route_turn", ""),
                      "junction_mode": plan.info.get("junction_mode", ""),
                      "ego_maneuver": plan.info.get("ego_maneuver", ""), "driving_command": cmd,
-                     "num_agents": len(result.agents), "removed_agents": len(result.removed_track_ids), **flags})
+                     "num_agents": len(result.agents), "removed_agents": len(result.removed_track_ids),
+                     "lead_vehicle": plan.info["lead_vehicle"],
+                     "lead_brake_planned": plan.info["lead_vehicle"] and plan.info["lead_brake_planned"],
+                     **flags})
     return rows
 
 

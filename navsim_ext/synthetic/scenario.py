@@ -90,8 +90,25 @@ class Placer:
         return True
 
 
-def plan_log(api: VectorMapAPI, rng: np.random.Generator, horizon_s: float, now_s: float) -> LogPlan:
-    """Plan one log. ``horizon_s``: simulated seconds; ``now_s``: sim time of the first scene's current frame."""
+LEAD_BRAKING = ("as_drawn", "never", "always", "flipped")  # plan_log's override of the lead vehicle's braking
+
+
+def _lead_brake(rng: np.random.Generator):
+    """(delay after the current frame s, deceleration m/s^2, target share of its speed) of a braking lead: drivers
+    ahead brake hard, not in panic, 0.2-3 s after the current frame, so nothing before it shows the brake."""
+    return float(rng.uniform(0.2, 3.0)), float(rng.uniform(2.5, 4.0)), float(rng.uniform(0.0, 0.4))
+
+
+def plan_log(api: VectorMapAPI, rng: np.random.Generator, horizon_s: float, now_s: float,
+             lead_braking: str = "as_drawn", what_if_rng: Optional[np.random.Generator] = None) -> LogPlan:
+    """Plan one log. ``horizon_s``: simulated seconds; ``now_s``: sim time of the first scene's current frame.
+
+    ``lead_braking`` (one of :data:`LEAD_BRAKING`) overrides whether the lead vehicle brakes after ``now_s`` without
+    changing anything else: the main stream ``rng`` is drawn exactly as for ``"as_drawn"``, and a lead made to brake
+    that was drawn not to takes its brake time, deceleration and target from ``what_if_rng`` (required then). So a
+    ``"flipped"`` log is the same log up to the current frame with the other future of its lead vehicle."""
+    if lead_braking not in LEAD_BRAKING:
+        raise ValueError(f"plan_log: lead_braking {lead_braking!r}, expected one of {LEAD_BRAKING}")
     sites = api.vector_map.metadata["sites"]
     kind = _choice(rng, SITE_WEIGHTS, allowed={s["kind"] for s in sites})
     site = [s for s in sites if s["kind"] == kind][0]
@@ -209,18 +226,25 @@ def plan_log(api: VectorMapAPI, rng: np.random.Generator, horizon_s: float, now_
     placer.fits(ego)
 
     # --- lead vehicle (optionally braking) and a second one ahead ---------------------------------
-    info["lead_brake_planned"] = False
+    info["lead_brake_planned"], info["lead_vehicle"] = False, False
     if not blocked and rng.random() < 0.75:
         s_lead = s_ego + EGO_GAP(rng, v_ego)
         if s_lead + 20 < base_path.length:
             lead = make_vehicle(new_id(), "lead", base_path, s_lead, v_ego * float(rng.uniform(0.85, 1.1)), rng)
-            if rng.random() < 0.5:
-                lead.brake_time = now_s + float(rng.uniform(0.2, 3.0))
-                lead.brake_decel = float(rng.uniform(2.5, 4.0))  # drivers ahead brake hard, not in panic
-                lead.brake_target = float(rng.uniform(0.0, 0.4)) * lead.v
+            drawn = rng.random() < 0.5
+            brake = _lead_brake(rng) if drawn else None
+            if {"as_drawn": drawn, "never": False, "always": True, "flipped": not drawn}[lead_braking]:
+                if brake is None:
+                    if what_if_rng is None:
+                        raise ValueError(f"plan_log: lead_braking={lead_braking!r} makes a lead brake that was "
+                                         "drawn not to; pass what_if_rng for its brake")
+                    brake = _lead_brake(what_if_rng)
+                delay, lead.brake_decel, share = brake
+                lead.brake_time, lead.brake_target = now_s + delay, share * lead.v
                 info["lead_brake_planned"] = True
             if placer.fits(lead):
                 agents.append(lead)
+                info["lead_vehicle"] = True
                 if rng.random() < 0.3:
                     s2 = s_lead + EGO_GAP(rng, lead.v) + lead.length
                     if s2 + 10 < base_path.length:
