@@ -169,7 +169,7 @@ class PIEAgent(AbstractAgent):
         return self.__class__.__name__
 
     def get_sensor_config(self) -> SensorConfig:
-        return pie_sensor_config(self.config.motion_lidar_frames_back)
+        return pie_sensor_config(self.config.earlier_lidar_frames_back)
 
     def initialize(self) -> None:
         """Load ``checkpoint_path`` (Lightning ``agent.``-prefixed, or a plain agent/model state dict) onto

@@ -100,6 +100,9 @@ class PIEConfig:
     candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
     # > 0: also read the LiDAR of the frame this many steps (0.5 s) back, for the re-ranker's motion features
     motion_lidar_frames_back: int = 0  # pie_agent.lidar_motion; 0 = the current frame only (the paper's input)
+    # > 0: the network's LiDAR branch also reads the histogram of the frame this many steps back, as one more input
+    # channel after the current one (and the ground projection's), so it can see what moves (not in the paper)
+    earlier_lidar_input: int = 0
     # ---- camera colours projected onto the ground plane as 4 more LiDAR-branch channels (not in the paper) ----
     ground_projection: bool = False  # pie_agent.ground_projection
     ground_height: float = 0.0  # z of the road surface in the ego frame (metres)
@@ -162,8 +165,14 @@ class PIEConfig:
                 bad("candidate_scorer_path", "must be a path string or None")
             if not self.diffusion_head or self.drivable_check:
                 bad("candidate_scorer_path", "needs the diffusion head's candidates and excludes drivable_check")
-        if not isinstance(self.motion_lidar_frames_back, int) or not 0 <= self.motion_lidar_frames_back <= 3:
-            bad("motion_lidar_frames_back", "must be an integer in [0, 3] (NAVSIM's 4 history frames)")
+        for name in ("motion_lidar_frames_back", "earlier_lidar_input"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 3:
+                bad(name, "must be an integer in [0, 3] (NAVSIM's 4 history frames)")
+        if self.motion_lidar_frames_back and self.earlier_lidar_input and \
+                self.motion_lidar_frames_back != self.earlier_lidar_input:
+            bad("earlier_lidar_input", f"reads frame {self.earlier_lidar_input} back, the re-ranker's motion features "
+                                       f"frame {self.motion_lidar_frames_back}: the features hold one earlier frame")
         if not 0.0 < self.drivable_check_threshold < 1.0:
             bad("drivable_check_threshold", "must be a probability in (0, 1)")
         top = (self.inference_steps - 1) * self.inference_step_ratio
@@ -173,6 +182,12 @@ class PIEConfig:
             bad("anchor_path", "must be a path string or None")
 
     # --------------------------------------------------------- derived flags
+    @property
+    def earlier_lidar_frames_back(self) -> int:
+        """Which earlier LiDAR frame the features hold (``previous_lidar_feature``): the network's
+        (``earlier_lidar_input``) or the re-ranker's (``motion_lidar_frames_back``); 0 = none."""
+        return self.earlier_lidar_input or self.motion_lidar_frames_back
+
     @property
     def use_action_head(self) -> bool:
         """The A-Head exists when anchors are selected by it or AMI consumes the action feature."""

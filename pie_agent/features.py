@@ -8,9 +8,10 @@ paper), no mean/std normalisation. ``lidar_feature`` (1, R, R) float32: 2-D hist
 ``status_feature`` (8,) float32: driving command one-hot (4), velocity (2), acceleration (2).
 With ``config.ground_projection`` also ``ground_feature`` (4, R, R) uint8: the three cameras' colours on the ground
 plane over the LiDAR grid, plus visibility (:mod:`pie_agent.ground_projection`). With
-``config.motion_lidar_frames_back`` = n > 0 also ``previous_lidar_feature`` (1, R, R) float32: the same histogram
-of the LiDAR n frames earlier, moved into the current ego frame (:func:`previous_lidar_histogram`; only the
-re-ranker's motion features read it, :mod:`pie_agent.lidar_motion`).
+``config.earlier_lidar_frames_back`` = n > 0 also ``previous_lidar_feature`` (1, R, R) float32: the same histogram
+of the LiDAR n frames earlier, moved into the current ego frame (:func:`previous_lidar_histogram`), read by the
+re-ranker's motion features (``motion_lidar_frames_back``, :mod:`pie_agent.lidar_motion`) and/or the network's LiDAR
+branch (``earlier_lidar_input``).
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched s
 # Transfuser's crops of 1920x1080 images, as fractions so other image sizes are cropped alike.
 CROP_ROWS_FRACTION = 28.0 / 1080.0
 CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
-PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.motion_lidar_frames_back > 0
+PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.earlier_lidar_frames_back > 0
 LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
 LIDAR_HIST_MAX_PER_PIXEL = 5
 
@@ -121,7 +122,7 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         c = self._config
         name = f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
         return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "") + \
-            (f"_motion{c.motion_lidar_frames_back}" if c.motion_lidar_frames_back else "")
+            (f"_motion{c.earlier_lidar_frames_back}" if c.earlier_lidar_frames_back else "")
 
     def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
         c = self._config
@@ -139,9 +140,9 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         if c.ground_projection:
             features[GROUND_KEY] = torch.from_numpy(
                 ground_feature(cameras, c.lidar_resolution, c.bev_radius, c.ground_height))
-        if c.motion_lidar_frames_back:
+        if c.earlier_lidar_frames_back:
             features[PREVIOUS_LIDAR_KEY] = torch.from_numpy(previous_lidar_histogram(
-                agent_input, c.motion_lidar_frames_back, c.lidar_resolution, c.bev_radius))
+                agent_input, c.earlier_lidar_frames_back, c.lidar_resolution, c.bev_radius))
         return features
 
 

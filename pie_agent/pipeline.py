@@ -196,7 +196,7 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     return out
 
 
-FEATURE_FIELDS = ("ground_projection", "ground_height")  # --pie-config fields that change PIE's cached features
+FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input")  # --pie-config fields that change PIE's cached features
 
 
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:

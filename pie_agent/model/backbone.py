@@ -38,14 +38,16 @@ def build_fusion(config: PIEConfig, width: int) -> nn.Module:
 
 class TransfuserBackbone(nn.Module):
     """camera (B, 3, H, W) + lidar (B, 1, R, R) -> (bev_feature (B, bev_ch, R/4, R/4), fused (B, 8w, R/32, R/32)).
-    With ``config.ground_projection`` the LiDAR input has 1 + 4 channels (histogram, then the ground projection)."""
+    With ``config.ground_projection`` the LiDAR input has 1 + 4 channels (histogram, then the ground projection),
+    with ``config.earlier_lidar_input`` one more (the earlier frame's histogram, last)."""
 
     def __init__(self, config: PIEConfig) -> None:
         super().__init__()
         self.config = config
         width = config.backbone_width
         self.image_encoder = ResNet(config.image_architecture, 3, width, config.image_pretrained_path)
-        lidar_channels = 1 + (GROUND_CHANNELS if config.ground_projection else 0)
+        lidar_channels = 1 + (GROUND_CHANNELS if config.ground_projection else 0) + \
+            (1 if config.earlier_lidar_input else 0)
         self.lidar_encoder = ResNet(config.lidar_architecture, lidar_channels, width, config.lidar_pretrained_path)
         image_ch, lidar_ch = self.image_encoder.channels, self.lidar_encoder.channels
         self.avgpool_img = nn.AdaptiveAvgPool2d((config.img_vert_anchors, config.img_horz_anchors))

@@ -115,6 +115,15 @@ class PIEModel(nn.Module):
             expected = (cam.shape[0], GROUND_CHANNELS, c.lidar_resolution, c.lidar_resolution)
             if tuple(ground.shape) != expected:
                 raise ValueError(f"PIEModel: {GROUND_KEY} must be {expected}, got {tuple(ground.shape)}")
+        if c.earlier_lidar_input:
+            earlier = features.get(PREVIOUS_LIDAR_KEY)
+            if earlier is None:
+                raise KeyError(f"PIEModel: config.earlier_lidar_input={c.earlier_lidar_input} but the feature dict "
+                               f"lacks {PREVIOUS_LIDAR_KEY!r} (a cache written without it? rebuild it with this "
+                               "config's feature builder)")
+            if tuple(earlier.shape) != tuple(lid.shape):
+                raise ValueError(f"PIEModel: {PREVIOUS_LIDAR_KEY} must be shaped like lidar_feature "
+                                 f"{tuple(lid.shape)}, got {tuple(earlier.shape)}")
 
     def _planning_bev(self, bev_tokens: torch.Tensor, bev_feature: torch.Tensor) -> torch.Tensor:
         """bev_tokens (B, T, D) on the fused grid + FPN map (B, C, h, w) -> (B, D, h, w)."""
@@ -144,6 +153,8 @@ class PIEModel(nn.Module):
         lidar_input = lidar
         if self.config.ground_projection:  # uint8 colours + visibility -> [0, 1], stacked under the histogram
             lidar_input = torch.cat([lidar, features[GROUND_KEY].float() / 255.0], dim=1)
+        if self.config.earlier_lidar_input:  # the earlier frame, in the current ego frame: what moved shows
+            lidar_input = torch.cat([lidar_input, features[PREVIOUS_LIDAR_KEY].float()], dim=1)
         bev_feature, fused = self.backbone(camera, lidar_input)
         bev_tokens = self.bev_downscale(fused).flatten(2).transpose(1, 2)
         if bev_tokens.shape[1] != self.num_bev_tokens:
