@@ -42,7 +42,10 @@ class CandidateSet:
 
 def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor, config,
                   previous_lidar: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
-    """Batched predictions -> the CandidateSet arrays of those samples (motion features with ``previous_lidar``)."""
+    """Batched predictions -> the CandidateSet arrays of those samples (motion features with ``previous_lidar`` when
+    ``config.motion_lidar_frames_back`` asks for them: the network may read the frame without the re-ranker)."""
+    if not config.motion_lidar_frames_back:
+        previous_lidar = None
     off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], config.bev_radius,
                               config.drivable_check_threshold)
     return {"candidates": pred["trajectory_candidates"].double().cpu().numpy(),

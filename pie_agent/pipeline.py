@@ -264,10 +264,9 @@ def test_trajectories(cfg: PipelineConfig, agents: Dict[str, Any]) -> Dict[str, 
     """One pass over the test scenes: every agent's trajectories ``.npz`` + the A-Head's accuracy."""
     from tqdm import tqdm
 
-    from pie_agent.agent import pie_sensor_config
     from pie_agent.targets import action_label
 
-    loader = test_loader(cfg, pie_sensor_config())
+    loader = test_loader(cfg, agents["pie"].get_sensor_config())  # PIE's frames cover the other agents' current one
     poses: Dict[str, List[np.ndarray]] = {name: [] for name in AGENTS}
     inference_s = {name: 0.0 for name in AGENTS}
     confusion = np.zeros((3, 3), dtype=np.int64)  # rows: command, columns: A-Head argmax

@@ -95,3 +95,21 @@ def test_one_training_step_through_the_training_cli(tmp_path, monkeypatch):
     assert agent.model.backbone.lidar_encoder.conv1.weight.shape[1] == 2
     cached = {p.name for p in (tmp_path / "training_cache").rglob("*.gz")}
     assert agent.get_feature_builders()[0].get_unique_name() + ".gz" in cached
+
+
+def test_candidates_keep_the_plain_layout_when_only_the_network_reads_the_frame(monkeypatch):
+    from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_scorer import FEATURE_NAMES, MOTION_FEATURE_NAMES
+    from pie_agent.candidate_selection import collect_candidates
+
+    world = synthetic_world()
+    use_world_maps(monkeypatch, world)
+    widths = {}
+    for name, extra in (("network", {"earlier_lidar_input": 2}),
+                        ("both", {"earlier_lidar_input": 2, "motion_lidar_frames_back": 2})):
+        agent = PIEAgent(config={**TINY, **extra})
+        with pytest.warns(UserWarning, match="untrained"):
+            agent.initialize()
+        loader = world_loader(world, agent.get_sensor_config())
+        widths[name] = collect_candidates(agent, loader, loader.tokens[:1], progress=False).features.shape[-1]
+    assert widths == {"network": len(FEATURE_NAMES), "both": len(MOTION_FEATURE_NAMES)}
