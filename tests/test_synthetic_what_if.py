@@ -101,6 +101,11 @@ def test_bad_settings_and_inputs_are_named(world, tmp_path):
         log_index("2021.07.16.01.46.55_nuplan-log", SEED)
     with pytest.raises(FileNotFoundError, match="missing_log"):
         write_twin_world(root, tmp_path / "twin", ["missing_log_0005-00099"], progress=False)
+    several = tmp_path / "several"
+    generate(GeneratorConfig(out_dir=str(several), num_scenes=2, seed=SEED, cameras=False, lidar=False,
+                             scenes_per_log=2), workers=1, progress=False)
+    with pytest.raises(ValueError, match="2 scenes per log"):
+        write_twin_world(several, tmp_path / "twin2", [rows[0]["log_name"]], progress=False)
     bare = tmp_path / "bare"
     shutil.copytree(root / "navsim_logs", bare / "navsim_logs")
     with pytest.raises(FileNotFoundError, match="summary.json"):

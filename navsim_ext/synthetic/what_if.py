@@ -78,6 +78,9 @@ def write_twin_world(world_root, out_root, log_names: Iterable[str], lead_brakin
     second); each is checked against the original (:func:`check_same_history`)."""
     config = dataclasses.replace(world_config(world_root), out_dir=str(out_root), cameras=False, lidar=False,
                                  lead_braking=lead_braking)
+    if config.scenes_per_log != 1:  # the lead brakes after the *first* window's current frame: later windows see it
+        raise ValueError(f"write_twin_world: {world_root} has {config.scenes_per_log} scenes per log; a twin differs "
+                         "from the original only after the first window's current frame, so it needs 1 per log")
     names = sorted(set(log_names))
     for name in names:
         if not _log_path(world_root, config, name).is_file():
