@@ -196,7 +196,8 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     return out
 
 
-FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input")  # --pie-config fields that change PIE's cached features
+# --pie-config fields that change PIE's cached features (part of the feature step's key when set)
+FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input")
 
 
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
