@@ -74,8 +74,9 @@ def write_twin_world(world_root, out_root, log_names: Iterable[str], lead_brakin
                      progress: bool = True) -> List[dict]:
     """Write the logs ``log_names`` of the world at ``world_root`` again under ``out_root`` (logs and maps only, no
     sensors: a twin is for scoring) with ``lead_braking``; returns their metadata rows (with ``lead_vehicle`` and
-    ``lead_brake_planned`` of the twin), also written to the twin's ``metadata/``. A log already written there is written again (a log takes well under a
-    second); each is checked against the original (:func:`check_same_history`)."""
+    ``lead_brake_planned`` of the twin), also written to the twin's ``metadata/``. A log already written there is
+    written again (a log takes well under a second); each is checked against the original
+    (:func:`check_same_history`). ValueError for a world of several scenes per log."""
     config = dataclasses.replace(world_config(world_root), out_dir=str(out_root), cameras=False, lidar=False,
                                  lead_braking=lead_braking)
     if config.scenes_per_log != 1:  # the lead brakes after the *first* window's current frame: later windows see it
