@@ -3,22 +3,15 @@ training scenes, and ``world_fraction`` variants keep only their share of them."
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from _bench_helpers import bench_module
 
 
 def _bench():
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import candidate_scorer_variants
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
-    return candidate_scorer_variants
+    return bench_module("candidate_scorer_variants")
 
 
 def _scored_set(rng, scenes: int, k: int = 4, prefix: str = "s", names=None, good: int = 0):

@@ -5,22 +5,15 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from _bench_helpers import bench_module
 
 
 def _bench():
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import lead_braking_what_if
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
-    return lead_braking_what_if
+    return bench_module("lead_braking_what_if")
 
 
 def test_the_hedged_oracle_picks_the_best_mean_over_both_futures():

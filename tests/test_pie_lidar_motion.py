@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from _bench_helpers import bench_module
 from _pie_agent_helpers import TINY, synthetic_world, use_world_maps, world_loader
 from navsim_ext.common.scene import AgentInput, EgoStatus
 from navsim_ext.common.sensors import Lidar
@@ -177,36 +178,20 @@ def test_collect_from_cache_refuses_a_cache_without_the_earlier_frame():
 
 
 def test_pipeline_and_bench_settings_are_checked(tmp_path):
-    import sys
-    from pathlib import Path
-
     from pie_agent.pipeline import PipelineConfig
 
     with pytest.raises(ValueError, match="motion-lidar-frames-back"):
         PipelineConfig(out=str(tmp_path), motion_lidar_frames_back=4)
     with pytest.raises(ValueError, match="set by --motion-lidar-frames-back"):
         PipelineConfig(out=str(tmp_path), pie_config=("motion_lidar_frames_back=2",))  # PIE's training reads none
-    bench = Path(__file__).resolve().parents[1] / "bench"
-    sys.path.insert(0, str(bench))
-    try:
-        import learning
-    finally:
-        sys.path.remove(str(bench))
+    learning = bench_module("learning")
     with pytest.raises(ValueError, match="--candidate-oracle"):
         learning.main(["--out", str(tmp_path / "out"), "--motion-lidar-frames-back", "2"])
     assert not (tmp_path / "out" / "world").exists()  # refused before any work
 
 
 def test_bench_candidate_starts_are_parsed_and_need_the_oracle(tmp_path):
-    import sys
-    from pathlib import Path
-
-    bench = Path(__file__).resolve().parents[1] / "bench"
-    sys.path.insert(0, str(bench))
-    try:
-        import learning
-    finally:
-        sys.path.remove(str(bench))
+    learning = bench_module("learning")
     assert learning.parse_starts("0, 4", "--x") == [0, 4] and learning.parse_starts("", "--x") == []
     with pytest.raises(ValueError, match="--candidate-starts 'a'"):
         learning.main(["--out", str(tmp_path / "out"), "--candidate-oracle", "--candidate-starts", "a"])

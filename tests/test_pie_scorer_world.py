@@ -2,19 +2,17 @@
 scored candidates extend the re-ranker's fit."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from _bench_helpers import bench_module
 from navsim_ext.compat import SensorConfig
 from pie_agent import pipeline_selection
 from pie_agent.pipeline import PipelineConfig, generate_world
 from pie_agent.pipeline_selection import (_set_summary, _world_tokens, generate_scorer_world,
                                           scorer_world_loader, scorer_world_root, scorer_world_split, stack_sets)
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _config(tmp_path: Path, scenes: int) -> PipelineConfig:
@@ -59,11 +57,7 @@ def test_scorer_world_settings_are_checked(tmp_path):
 
 
 def test_bench_refuses_a_scorer_world_without_the_candidate_oracle(tmp_path):
-    sys.path.insert(0, str(ROOT / "bench"))
-    try:
-        import learning
-    finally:
-        sys.path.remove(str(ROOT / "bench"))
+    learning = bench_module("learning")
     with pytest.raises(ValueError, match="--candidate-oracle"):
         learning.main(["--out", str(tmp_path / "out"), "--scorer-world-scenes", "10"])
     assert not (tmp_path / "out" / "world").exists()  # refused before any work
