@@ -18,7 +18,8 @@ pick's gap its inputs could close.
 
     python bench/lead_braking_what_if.py --world /work/learn12/world --candidates /work/probe12/runs/candidates_t0
 
-Prints a table and writes ``bench/results/lead_braking_what_if.json``.
+Prints a table and writes ``bench/results/lead_braking_what_if.json``. A rerun with the same ``--work`` keeps its
+metric cache and per-candidate scores (resumes); remove the folder after changing the generator.
 """
 from __future__ import annotations
 
