@@ -114,9 +114,15 @@ def history_comfort(states: np.ndarray, history: Optional[np.ndarray], dt: float
     """
     if history is None:
         return np.ones(states.shape[0], dtype=np.float64)
+    return comfort_checks_with_history(states, history, dt).all(axis=-1).astype(np.float64)
+
+
+def comfort_checks_with_history(states: np.ndarray, history: np.ndarray, dt: float = 0.1) -> np.ndarray:
+    """The six v2 bounds of ``history`` (H, 11) followed by each of ``states`` (P, T, 11), the whole sequence treated
+    as equally spaced at ``dt``: (P, 6) bool (:func:`comfort_checks`)."""
     padded = np.concatenate([np.broadcast_to(history, (states.shape[0],) + history.shape), states], axis=1)
     time_s = np.arange(0, padded.shape[1]).astype(np.float64) * dt
-    return comfort_checks(padded, time_s, "v2").all(axis=-1).astype(np.float64)
+    return comfort_checks(padded, time_s, "v2")
 
 
 def comfort_v1(states: np.ndarray, dt: float = 0.1) -> np.ndarray:
