@@ -52,6 +52,10 @@ WORLD_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with a scorer world: the r
     "listwise_t0.5_world_1/3": {"world_fraction": 1 / 3},
     "listwise_t0.5_world_2/3": {"world_fraction": 2 / 3},
 }
+COMFORT_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the history comfort columns (sets of session 15 on)
+    "listwise_t0.5_no_comfort": {"without": ("hc_",)},  # what the exact history comfort adds
+    "listwise_t0.5_no_comfort_ensemble3": {"without": ("hc_",), "members": 3},
+}
 MOTION_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the motion LiDAR features (--motion-lidar-frames-back)
     "listwise_t0.5_no_motion": {"without": ("static_", "moving_")},  # what the earlier frame adds
     "listwise_t0.5_no_motion_ensemble3": {"without": ("static_", "moving_"), "members": 3},
@@ -61,9 +65,9 @@ DEFAULT = "listwise_t0.5"
 
 def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
     """{"train": ..., "test": ...} each with features (N, K, F), epdms (N, K), subscores (N, K, M), scores (N, K)."""
-    from pie_agent.candidate_scorer import FEATURE_NAMES, MOTION_FEATURE_NAMES
+    from pie_agent.candidate_scorer import LAYOUTS
 
-    layouts = (len(FEATURE_NAMES), len(MOTION_FEATURE_NAMES))
+    layouts = tuple(len(names) for names in LAYOUTS)
     sets = {}
     for name, folder, file in (("train", work / "runs" / f"candidates_{label}_train", "training_set.npz"),
                                ("test", work / "runs" / f"candidates_{label}", "test_set.npz")):
@@ -169,7 +173,7 @@ def evaluate(args) -> Dict[str, Any]:
     import torch
 
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import FEATURE_NAMES, choose
+    from pie_agent.candidate_scorer import choose, feature_layout
     from pie_agent.pipeline_selection import stack_sets
 
     torch.set_num_threads(args.threads)
@@ -182,8 +186,11 @@ def evaluate(args) -> Dict[str, Any]:
     if "scorer_world" in sets:  # the world's scenes after the training scenes, as the step fits them
         train = stack_sets(train, sets["scorer_world"])
         variants.update(WORLD_VARIANTS)
-    if test["features"].shape[-1] != len(FEATURE_NAMES):
+    layout = feature_layout(test["features"].shape[-1])
+    if any(name.startswith(("static_", "moving_")) for name in layout):
         variants.update(MOTION_VARIANTS)
+    if any(name.startswith("hc_") for name in layout):
+        variants.update(COMFORT_VARIANTS)
     train["training_scenes"] = training_scenes
     if args.variants:
         unknown = sorted(set(args.variants) - set(variants))

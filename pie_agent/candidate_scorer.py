@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from navsim_ext.pdm.config import PDMScorerConfig
+from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, comfort_features
 from pie_agent.lidar_clearance import CLEARANCE_CAP, footprint_grid, lidar_clearance
 from pie_agent.lidar_motion import MOTION_NAMES, motion_features
 from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_margin, drivable_probability,
@@ -41,6 +42,9 @@ STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_un
 FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
 # with an earlier LiDAR frame (PIEConfig.motion_lidar_frames_back > 0): clearances to static / moving returns appended
 MOTION_FEATURE_NAMES = FEATURE_NAMES + MOTION_NAMES
+# with the ego history (pie_agent.candidate_comfort): each candidate's exact HC verdicts appended last
+LAYOUTS = (FEATURE_NAMES, MOTION_FEATURE_NAMES, FEATURE_NAMES + COMFORT_FEATURE_NAMES,
+           MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES)
 # the per-candidate sub-scores of the v2 per-token CSV (navsim_ext.evaluation.results.V2_SUBSCORES): the four
 # multiplicative ones, then the weighted EP, TTC, LK, HC; EC compares two frames, not one candidate, so it is left out
 SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
@@ -54,30 +58,44 @@ EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
 
 
 def feature_layout(num_features: int) -> Tuple[str, ...]:
-    """The feature names of a scorer reading ``num_features`` inputs: :data:`FEATURE_NAMES` or
-    :data:`MOTION_FEATURE_NAMES`; ValueError for any other width."""
-    for names in (FEATURE_NAMES, MOTION_FEATURE_NAMES):
+    """The feature names of a scorer reading ``num_features`` inputs, one of :data:`LAYOUTS` (the widths differ):
+    :data:`FEATURE_NAMES`, optionally followed by :data:`MOTION_NAMES` and then by
+    :data:`COMFORT_FEATURE_NAMES`; ValueError for any other width."""
+    for names in LAYOUTS:
         if num_features == len(names):
             return names
-    raise ValueError(f"candidate scorer: {num_features} features, this version computes {len(FEATURE_NAMES)} "
-                     f"(current LiDAR) or {len(MOTION_FEATURE_NAMES)} (with the motion LiDAR features)")
+    raise ValueError(f"candidate scorer: {num_features} features, this version computes "
+                     f"{' / '.join(str(len(names)) for names in LAYOUTS)} (current LiDAR; + motion LiDAR; + history "
+                     "comfort; + both)")
+
+
+def _layout(scorer: nn.Module) -> Tuple[str, ...]:
+    member = scorer.members[0] if isinstance(scorer, ScorerEnsemble) else scorer
+    return feature_layout(member.net[0].in_features)
 
 
 def reads_motion(scorer: nn.Module) -> bool:
-    """Whether a :class:`CandidateScorer` / :class:`ScorerEnsemble` reads :data:`MOTION_FEATURE_NAMES` (so it needs
+    """Whether a :class:`CandidateScorer` / :class:`ScorerEnsemble` reads :data:`MOTION_NAMES` (so it needs
     ``PIEConfig.motion_lidar_frames_back`` > 0)."""
-    member = scorer.members[0] if isinstance(scorer, ScorerEnsemble) else scorer
-    return feature_layout(member.net[0].in_features) == MOTION_FEATURE_NAMES
+    return MOTION_NAMES[0] in _layout(scorer)
+
+
+def reads_comfort(scorer: nn.Module) -> bool:
+    """Whether a scorer reads :data:`COMFORT_FEATURE_NAMES` (so it needs the ego history feature)."""
+    return COMFORT_FEATURE_NAMES[0] in _layout(scorer)
 
 
 def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
                        bev_radius: float, threshold: float = 0.5, agent_threshold: float = 0.5,
-                       previous_lidar: Optional[torch.Tensor] = None) -> torch.Tensor:
+                       previous_lidar: Optional[torch.Tensor] = None,
+                       ego_history: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Batched PIE predictions and inputs -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]:
     the :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the
     BEV head's drivable probability under the pose, clearance to the predicted agents and to the current LiDAR
     returns) and the ego status; with ``previous_lidar`` (B, 1, R, R), an earlier frame's histogram in the current
-    ego frame, (B, K, len(MOTION_FEATURE_NAMES)): the :mod:`pie_agent.lidar_motion` features appended.
+    ego frame, (B, K, len(MOTION_FEATURE_NAMES)): the :mod:`pie_agent.lidar_motion` features appended; with
+    ``ego_history`` (B, H, 7), :data:`pie_agent.candidate_comfort.EGO_HISTORY_KEY`, the seven
+    :data:`COMFORT_FEATURE_NAMES` last.
 
     pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
     ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
@@ -123,9 +141,12 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     status = status.float()
     context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
     features = torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
-    if previous_lidar is None:
-        return features
-    return torch.cat([features, motion_features(lidar, previous_lidar.to(lidar.device), poses, bev_radius)], dim=-1)
+    if previous_lidar is not None:
+        features = torch.cat([features, motion_features(lidar, previous_lidar.to(lidar.device), poses, bev_radius)],
+                             dim=-1)
+    if ego_history is not None:
+        features = torch.cat([features, comfort_features(poses, ego_history).to(features.device)], dim=-1)
+    return features
 
 
 def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], threshold: float) -> torch.Tensor:
@@ -315,10 +336,11 @@ def load_scorer(path) -> nn.Module:
             "feature_names" not in saved:
         raise ValueError(f"candidate scorer file {path}: not written by pie_agent.candidate_scorer.save_scorer")
     names = list(saved["feature_names"])
-    if names not in (list(FEATURE_NAMES), list(MOTION_FEATURE_NAMES)):
+    if names not in [list(layout) for layout in LAYOUTS]:
         raise ValueError(f"candidate scorer file {path} was trained on {len(names)} features {names[:3]}..., this "
                          f"version computes {len(FEATURE_NAMES)} {list(FEATURE_NAMES[:3])}... (or "
-                         f"{len(MOTION_FEATURE_NAMES)} with the motion LiDAR features): refit it")
+                         f"{', '.join(str(len(layout)) for layout in LAYOUTS[1:])} with the motion LiDAR / history "
+                         "comfort features): refit it")
     subscores = list(saved.get("subscore_names", []))
     if subscores and subscores != list(SUBSCORE_NAMES):
         raise ValueError(f"candidate scorer file {path} predicts sub-scores {subscores}, this version knows "
@@ -345,6 +367,7 @@ def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> fl
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
-__all__ = ["FEATURE_NAMES", "MOTION_FEATURE_NAMES", "feature_layout", "reads_motion", "SUBSCORE_NAMES", "SELECTIONS",
+__all__ = ["FEATURE_NAMES", "MOTION_FEATURE_NAMES", "LAYOUTS", "feature_layout", "reads_motion", "reads_comfort",
+           "SUBSCORE_NAMES", "SELECTIONS",
            "candidate_features", "composed_epdms", "CandidateScorer", "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
            "ScorerFit", "save_scorer", "load_scorer"]

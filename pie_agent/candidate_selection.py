@@ -25,6 +25,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
+from pie_agent.candidate_comfort import EGO_HISTORY_KEY
 from pie_agent.candidate_scorer import candidate_features
 from pie_agent.features import PREVIOUS_LIDAR_KEY
 from pie_agent.model.drivable_check import off_drivable_counts
@@ -36,14 +37,25 @@ class CandidateSet:
     candidates: np.ndarray  # (N, K, P, 3) poses in each scene's ego frame
     scores: np.ndarray  # (N, K) the head's classification scores
     off_drivable: np.ndarray  # (N, K) footprint points the BEV head calls non-drivable
-    features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features (F: FEATURE_NAMES or, with
-    # the motion LiDAR, MOTION_FEATURE_NAMES)
+    features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features (F: one of its LAYOUTS: with
+    # the motion LiDAR and / or the history comfort columns)
+
+
+def _history(features: Dict[str, Any], key: str, comfort: bool) -> Optional[torch.Tensor]:
+    if not comfort:
+        return None
+    if key not in features:
+        raise KeyError(f"candidate features with history comfort: the features lack {EGO_HISTORY_KEY!r} (a feature "
+                       "cache written before it: rebuild the cache)")
+    return torch.as_tensor(features[key])
 
 
 def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor, config,
-                  previous_lidar: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
+                  previous_lidar: Optional[torch.Tensor] = None,
+                  ego_history: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
     """Batched predictions -> the CandidateSet arrays of those samples (motion features with ``previous_lidar`` when
-    ``config.motion_lidar_frames_back`` asks for them: the network may read the frame without the re-ranker)."""
+    ``config.motion_lidar_frames_back`` asks for them: the network may read the frame without the re-ranker;
+    history comfort columns with ``ego_history``)."""
     if not config.motion_lidar_frames_back:
         previous_lidar = None
     off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], config.bev_radius,
@@ -51,18 +63,20 @@ def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: to
     return {"candidates": pred["trajectory_candidates"].double().cpu().numpy(),
             "scores": pred["trajectory_scores"].float().cpu().numpy(), "off_drivable": off.cpu().numpy(),
             "features": candidate_features(pred, status, lidar, config.bev_radius, config.drivable_check_threshold,
-                                           previous_lidar=previous_lidar).numpy()}
+                                           previous_lidar=previous_lidar, ego_history=ego_history).numpy()}
 
 
 def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) -> CandidateSet:
     return CandidateSet(list(tokens), **{key: np.concatenate([part[key] for part in parts]) for key in parts[0]})
 
 
-def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, progress: bool = True) -> CandidateSet:
+def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, progress: bool = True,
+                       comfort: bool = False) -> CandidateSet:
     """Every candidate, score, drivable-check count and scorer feature of ``agent`` (a
     :class:`pie_agent.agent.PIEAgent` with the diffusion head) for each token of a scene ``loader``; the diffusion
     noise is seeded once for the whole pass. With ``motion_lidar_frames_back`` > 0 in the agent's config the
-    features include the motion LiDAR ones (the loader must hold that frame's LiDAR)."""
+    features include the motion LiDAR ones (the loader must hold that frame's LiDAR); with ``comfort`` the history
+    comfort columns (:mod:`pie_agent.candidate_comfort`) last."""
     from tqdm import tqdm
 
     if not agent.config.diffusion_head:
@@ -75,12 +89,14 @@ def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, prog
         pred = agent.predict(loader.get_agent_input_from_token(token))
         batch = {key: torch.from_numpy(value)[None] for key, value in pred.items()}
         parts.append(_batch_arrays(batch, batch["feature/status_feature"], batch["feature/lidar_feature"],
-                                   agent.config, batch.get(f"feature/{PREVIOUS_LIDAR_KEY}")))
+                                   agent.config, batch.get(f"feature/{PREVIOUS_LIDAR_KEY}"),
+                                   _history(batch, f"feature/{EGO_HISTORY_KEY}", comfort)))
     return _candidate_set(tokens, parts)
 
 
 @torch.no_grad()
-def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, progress: bool = True) -> CandidateSet:
+def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, progress: bool = True,
+                       comfort: bool = False) -> CandidateSet:
     """The same from a feature cache (:class:`navsim_ext.training.dataset.CacheOnlyDataset`: ``tokens`` and
     (features, targets) items), in batches: no sensor decoding, for the thousands of training scenes."""
     from torch.utils.data import DataLoader
@@ -102,7 +118,8 @@ def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, prog
                                f"{model.config.motion_lidar_frames_back} and the cache has no {PREVIOUS_LIDAR_KEY!r} "
                                "(build it with the same motion_lidar_frames_back)")
             parts.append(_batch_arrays(model(features), features["status_feature"], features["lidar_feature"],
-                                       model.config, features.get(PREVIOUS_LIDAR_KEY)))
+                                       model.config, features.get(PREVIOUS_LIDAR_KEY),
+                                       _history(features, EGO_HISTORY_KEY, comfort)))
     finally:
         model.train(was_training)
     return _candidate_set(dataset.tokens, parts)

@@ -23,6 +23,7 @@ import torch
 
 from navsim_ext.common.se2 import relative_to_absolute_poses
 from navsim_ext.compat import AbstractFeatureBuilder, AgentInput
+from pie_agent.candidate_comfort import EGO_HISTORY_KEY, ego_history_feature
 from pie_agent.config import PIEConfig
 from pie_agent.ground_projection import GROUND_KEY, ground_feature
 
@@ -112,7 +113,8 @@ def _camera(agent_input: AgentInput, name: str):
 
 
 class PIEFeatureBuilder(AbstractFeatureBuilder):
-    """``AgentInput`` -> ``{camera_feature, lidar_feature, status_feature}`` sized by a :class:`PIEConfig`."""
+    """``AgentInput`` -> ``{camera_feature, lidar_feature, status_feature, ego_history_feature}`` sized by a
+    :class:`PIEConfig` (the last is for the re-ranker, :mod:`pie_agent.candidate_comfort`)."""
 
     def __init__(self, config: Optional[PIEConfig] = None):
         self._config = PIEConfig.paper() if config is None else config
@@ -136,6 +138,8 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
             "camera_feature": torch.from_numpy(stitch_cameras(left, front, right, c.camera_height, c.camera_width)),
             "lidar_feature": torch.from_numpy(lidar_bev_histogram(lidar.lidar_pc, c.lidar_resolution, c.bev_radius)),
             "status_feature": torch.from_numpy(status_vector(agent_input.ego_statuses[-1])),
+            # not a network input: the re-ranker's exact history comfort of each candidate (pie_agent.candidate_comfort)
+            EGO_HISTORY_KEY: ego_history_feature(agent_input.ego_statuses),
         }
         if c.ground_projection:
             features[GROUND_KEY] = torch.from_numpy(

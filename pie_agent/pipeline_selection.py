@@ -128,6 +128,15 @@ def _set_summary(arrays: Dict[str, np.ndarray]) -> Dict[str, Any]:
             "head": round(100 * float(epdms[np.arange(len(epdms)), arrays["scores"].argmax(axis=1)].mean()), 2)}
 
 
+def without_motion(features: np.ndarray) -> np.ndarray:
+    """(..., F) features of a motion layout (``MOTION_FEATURE_NAMES`` + ``COMFORT_FEATURE_NAMES``) -> the same
+    without the motion columns: ``FEATURE_NAMES`` + ``COMFORT_FEATURE_NAMES``."""
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+
+    return np.concatenate([features[..., :len(FEATURE_NAMES)], features[..., -len(COMFORT_FEATURE_NAMES):]], axis=-1)
+
+
 def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer_scenes: int,
                              resume: bool) -> Dict[str, Any]:
     """``agents``: label (e.g. ``t8``) -> initialised PIEAgent. Returns label -> report (percent EPDMS) with the
@@ -136,6 +145,7 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     scenes follow the training scenes in the fit - so the fit's held-out tenth (the last scenes) is scorer-world
     scenes, which PIE has not trained on either."""
     from navsim_ext.training.dataset import CacheOnlyDataset
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, EGO_HISTORY_KEY
     from pie_agent.features import PIEFeatureBuilder
     from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, fit_ensemble, \
         fit_scorer, save_scorer
@@ -162,12 +172,14 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         world_worker = scoring_pool(cfg, len(world_loader.tokens))
         _build_metric_cache(world_split, world_cache, world_worker, cfg.workers, "the scorer world")
     motion = bool(cfg.motion_lidar_frames_back)
-    train_loader = training_loader(cfg, train.tokens, first.get_sensor_config()) if motion else None
+    # the feature cache holds the current frame only: with the motion LiDAR the scenes are read again, and so they
+    # are when the cache predates the ego history (the comfort columns need it; the network does not)
+    scene_pass = motion or EGO_HISTORY_KEY not in train[0][0]
+    train_loader = training_loader(cfg, train.tokens, first.get_sensor_config()) if scene_pass else None
     loader, report = None, {}
     for label, agent in agents.items():
-        # the feature cache holds the current frame only: with the motion LiDAR the scenes are read again
-        found = collect_candidates(agent, train_loader, train.tokens, seed=cfg.seed) if motion else \
-            collect_from_cache(agent.model, train, seed=cfg.seed)
+        found = collect_candidates(agent, train_loader, train.tokens, seed=cfg.seed, comfort=True) if scene_pass \
+            else collect_from_cache(agent.model, train, seed=cfg.seed, comfort=True)
         epdms = score_candidates(found, cfg.work / f"candidates_{label}_train", str(train_cache), split, worker,
                                  cfg.workers, resume)
         train_work, test_work = cfg.work / f"candidates_{label}_train", cfg.work / f"candidates_{label}"
@@ -176,7 +188,7 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         world_set: Optional[Dict[str, np.ndarray]] = None
         if world_loader is not None:
             world_work = cfg.work / f"candidates_{label}_scorer_world"
-            extra = collect_candidates(agent, world_loader, world_loader.tokens, seed=cfg.seed)
+            extra = collect_candidates(agent, world_loader, world_loader.tokens, seed=cfg.seed, comfort=True)
             extra_epdms = score_candidates(extra, world_work, str(world_cache), world_split, world_worker,
                                            cfg.workers, resume)
             world_set = save_set(world_work / "scorer_world_set.npz", extra, extra_epdms,
@@ -191,11 +203,11 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         heads_path = save_scorer(with_heads.scorer, train_work / "candidate_scorer_subscores.pt", inference=label,
                                  scenes=scenes)
         save_scorer(ensemble.scorer, train_work / "candidate_scorer_ensemble.pt", inference=label, scenes=scenes)
-        # the same candidates without the motion columns (a prefix of the layout): what the earlier frame adds
-        base = fit_scorer(fit_set["features"][..., :len(FEATURE_NAMES)], fit_set["epdms"], seed=cfg.seed) \
-            if motion else None
+        # the same candidates without the motion / the comfort columns: what the earlier frame / the history adds
+        base = fit_scorer(without_motion(fit_set["features"]), fit_set["epdms"], seed=cfg.seed) if motion else None
+        plain = fit_scorer(fit_set["features"][..., :-len(COMFORT_FEATURE_NAMES)], fit_set["epdms"], seed=cfg.seed)
         loader = loader or test_loader(cfg, agent.get_sensor_config())
-        test = collect_candidates(agent, loader, loader.tokens, seed=cfg.seed)
+        test = collect_candidates(agent, loader, loader.tokens, seed=cfg.seed, comfort=True)
         test_epdms = score_candidates(test, test_work, str(cfg.work / "metric_cache_v2"), test_split(cfg),
                                       scoring_pool(cfg, cfg.test_scenes), cfg.workers, resume)
         save_set(test_work / "test_set.npz", test, test_epdms,
@@ -203,8 +215,9 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         learned, learned_heads = choose(fit.scorer, test.features), choose(with_heads.scorer, test.features)
         picks = {"learned": learned, "learned_subscores": learned_heads,
                  "learned_ensemble": choose(ensemble.scorer, test.features)}
+        picks["learned_without_comfort"] = choose(plain.scorer, test.features[..., :-len(COMFORT_FEATURE_NAMES)])
         if base is not None:
-            picks["learned_without_motion"] = choose(base.scorer, test.features[..., :len(FEATURE_NAMES)])
+            picks["learned_without_motion"] = choose(base.scorer, without_motion(test.features))
         report[label] = {
             **selection_report(test_epdms, test.scores, test.off_drivable, picks=picks),
             "learned_on_training_scenes": {
@@ -213,7 +226,7 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
                 "held_out_pick_best_subscores": max(with_heads.history["val_pick_epdms"], default=None),
                 "epochs": len(fit.history["train_loss"]), "features": list(feature_layout(fit_set["features"].shape[-1])),
                 "path": scorer_path,
-                "path_subscores": heads_path,
+                "path_subscores": heads_path, "candidates_from": "scenes" if scene_pass else "feature cache",
                 **({"training_split": _set_summary({"epdms": epdms, "scores": found.scores}),
                     "scorer_world": _set_summary(world_set)} if world_set is not None else {})}}
         np.savez(test_work / "matrix.npz", test_epdms=test_epdms, **picks, scores=test.scores, off=test.off_drivable,
@@ -229,6 +242,7 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     ``--inference-starts`` value; ``--candidate-starts`` narrows it, the expensive part): every candidate of every test
     scene scored, the head's pick against a perfect selector and a learned re-ranker."""
     from pie_agent.agent import PIEAgent
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
     from pie_agent.candidate_scorer import FEATURE_NAMES
     from pie_agent.config import PIEConfig
     from pie_agent.pipeline import pie_agent_config
@@ -249,7 +263,8 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
 
     parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
     owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
-    settings = {"inferences": inferences, "scorer_scenes": scorer_scenes, "scorer_features": len(FEATURE_NAMES)}
+    settings = {"inferences": inferences, "scorer_scenes": scorer_scenes,
+                "scorer_features": len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)}  # + history comfort (session 15)
     settings.update(motion)  # only when set: earlier work folders keep their keys
     upstream = ["train_pie", "metric_caches"]
     if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs

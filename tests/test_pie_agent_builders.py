@@ -9,6 +9,7 @@ from _pie_agent_helpers import synthetic_world, use_world_maps, world_loader
 from navsim_ext.common.errors import MapUnavailableError
 from pie_agent.agent import pie_sensor_config
 from pie_agent.bev_semantic import VEHICLE, ego_to_pixel, rasterize_boxes
+from pie_agent.candidate_comfort import EGO_HISTORY_KEY
 from pie_agent.config import PIEConfig
 from pie_agent.features import PIEFeatureBuilder, lidar_bev_histogram, stitch_cameras
 from pie_agent.targets import PIETargetBuilder, action_label, select_vehicles
@@ -36,11 +37,14 @@ def test_features_have_documented_keys_shapes_dtypes(scenes, config):
     for scene in scenes:
         agent_input = scene.get_agent_input()
         features = builder.compute_features(agent_input)
-        assert set(features) == {"camera_feature", "lidar_feature", "status_feature"}
+        assert set(features) == {"camera_feature", "lidar_feature", "status_feature", EGO_HISTORY_KEY}
         assert features["camera_feature"].shape == (3, config.camera_height, config.camera_width)
         assert features["lidar_feature"].shape == (1, config.lidar_resolution, config.lidar_resolution)
         assert features["status_feature"].shape == (8,)
-        assert all(v.dtype == torch.float32 for v in features.values())
+        assert all(features[k].dtype == torch.float32 for k in ("camera_feature", "lidar_feature", "status_feature"))
+        history = features[EGO_HISTORY_KEY]  # float64 rows of every history frame, the last one the current
+        assert history.dtype == torch.float64 and history.shape == (len(agent_input.ego_statuses), 7)
+        np.testing.assert_array_equal(history[-1, 3:5].numpy(), agent_input.ego_statuses[-1].ego_velocity)
         camera, lidar = features["camera_feature"], features["lidar_feature"]
         assert 0.0 <= float(camera.min()) and float(camera.max()) <= 1.0 and float(camera.std()) > 0.01
         assert 0.0 <= float(lidar.min()) and float(lidar.max()) <= 1.0 and float(lidar.sum()) > 0

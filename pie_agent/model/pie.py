@@ -164,12 +164,13 @@ class PIEModel(nn.Module):
         keyval = keyval + self.keyval_embedding.weight.unsqueeze(0)
         queries = self.query_embedding.weight.unsqueeze(0).expand(b, -1, -1)
         decoded = self.decoder(queries, keyval)
-        return self._heads(decoded, keyval, bev_feature, status, lidar, features.get(PREVIOUS_LIDAR_KEY))
+        return self._heads(decoded, keyval, bev_feature, status, lidar, features)
 
     def _heads(self, decoded: Dict[str, torch.Tensor], keyval: torch.Tensor, bev_feature: torch.Tensor,
                status: torch.Tensor, lidar: torch.Tensor,
-               previous_lidar: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
-        """Decoder outputs -> perception, velocity, action and trajectory predictions (the prediction dict)."""
+               features: Optional[Dict[str, torch.Tensor]] = None) -> Dict[str, torch.Tensor]:
+        """Decoder outputs -> perception, velocity, action and trajectory predictions (the prediction dict);
+        ``features``: the input dict, for the re-ranker's optional inputs."""
         c = self.config
         out, n_plan = decoded["output"], self.num_planning_queries
         trajectory_query, agent_features = out[:, :1], out[:, n_plan:]
@@ -197,7 +198,7 @@ class PIEModel(nn.Module):
             if c.drivable_check and not self.training:
                 self._check_drivable(pred)
             if self._candidate_scorer is not None and not self.training:
-                self._rerank(pred, status, lidar, previous_lidar)
+                self._rerank(pred, status, lidar, features or {})
             pred["anchors"] = anchors
             pred["anchor_set"] = action_index
         else:
@@ -208,18 +209,23 @@ class PIEModel(nn.Module):
         return pred
 
     def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
-                previous_lidar: Optional[torch.Tensor]) -> None:
+                inputs: Dict[str, torch.Tensor]) -> None:
         """Re-pick ``trajectory`` / ``trajectory_mode`` by the learned candidate scorer (not in the paper); the
         head's own pick stays as ``trajectory_mode_unchecked``."""
-        from pie_agent.candidate_scorer import candidate_features, reads_motion
+        from pie_agent.candidate_comfort import EGO_HISTORY_KEY
+        from pie_agent.candidate_scorer import candidate_features, reads_comfort, reads_motion
 
-        if not reads_motion(self._candidate_scorer):
-            previous_lidar = None
-        elif previous_lidar is None:
+        previous_lidar = inputs.get(PREVIOUS_LIDAR_KEY) if reads_motion(self._candidate_scorer) else None
+        if reads_motion(self._candidate_scorer) and previous_lidar is None:
             raise KeyError(f"PIEModel: the candidate scorer reads the motion LiDAR features and the feature dict lacks "
                            f"{PREVIOUS_LIDAR_KEY!r} (build features with PIEConfig.motion_lidar_frames_back > 0)")
+        ego_history = inputs.get(EGO_HISTORY_KEY) if reads_comfort(self._candidate_scorer) else None
+        if reads_comfort(self._candidate_scorer) and ego_history is None:
+            raise KeyError(f"PIEModel: the candidate scorer reads the history comfort features and the feature dict "
+                           f"lacks {EGO_HISTORY_KEY!r} (a feature cache written before it: rebuild the cache)")
         features = candidate_features(pred, status, lidar, self.config.bev_radius,
-                                      self.config.drivable_check_threshold, previous_lidar=previous_lidar)
+                                      self.config.drivable_check_threshold, previous_lidar=previous_lidar,
+                                      ego_history=ego_history)
         with torch.no_grad():
             mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
         rows = torch.arange(len(mode), device=mode.device)

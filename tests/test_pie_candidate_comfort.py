@@ -1,0 +1,95 @@
+"""History comfort columns of the re-ranker (pie_agent.candidate_comfort): the builder writes the ego history, the
+columns are the exact HC checks, the layouts and the model's refusals."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from navsim_ext.common.dataclasses import EgoStatus
+from navsim_ext.pdm.ego_comfort import candidate_comfort_checks
+from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, EGO_HISTORY_KEY, comfort_features, \
+    ego_history_feature
+from pie_agent.candidate_scorer import (FEATURE_NAMES, LAYOUTS, MOTION_FEATURE_NAMES, CandidateScorer,
+                                        candidate_features, feature_layout, load_scorer, reads_comfort, reads_motion,
+                                        save_scorer)
+from tests.test_pie_candidate_scorer import _lidar, _prediction, _status
+
+
+def _history(speed: float, accel: float = 0.0, frames: int = 4) -> torch.Tensor:
+    """(1, frames, 7): straight driving along x at 0.5 s steps, the current frame at the origin."""
+    t = (np.arange(frames) - (frames - 1)) * 0.5
+    rows = np.stack([speed * t + 0.5 * accel * t ** 2, 0 * t, 0 * t, speed + accel * t, 0 * t,
+                     np.full_like(t, accel), 0 * t], axis=1)
+    return torch.from_numpy(rows)[None]
+
+
+def test_ego_history_feature_is_float64_rows_oldest_first():
+    statuses = [EgoStatus(ego_pose=np.array([x, 0.0, 0.0]), ego_velocity=np.array([5.0, 0.0]),
+                          ego_acceleration=np.array([x / 10, 0.0]), driving_command=np.array([0, 1, 0, 0]))
+                for x in (-3.0, -2.0, 0.0)]
+    history = ego_history_feature(statuses)
+    assert history.dtype == torch.float64 and history.shape == (3, 7)
+    np.testing.assert_array_equal(history[:, 0].numpy(), [-3.0, -2.0, 0.0])
+    np.testing.assert_array_equal(history[:, 5].numpy(), [-3.0 / 10, -2.0 / 10, 0.0])
+
+
+def test_comfort_columns_are_the_exact_checks_and_flag_a_hard_stop():
+    # from a 10 m/s history, candidate 0 drives 5 m/s on (the simulated ego eases into it within the bounds) and
+    # candidate 1 stands still: to standing in 0.5 s is outside lon_acc
+    pred = _prediction()
+    history = _history(10.0)
+    columns = comfort_features(pred["trajectory_candidates"], history)
+    assert columns.shape == (1, 2, len(COMFORT_FEATURE_NAMES)) and columns.dtype == torch.float32
+    checks = candidate_comfort_checks(pred["trajectory_candidates"][0].double().numpy(), history[0].numpy())
+    np.testing.assert_array_equal(columns[0, :, 1:].numpy(), checks.astype(np.float32))
+    np.testing.assert_array_equal(columns[0, :, 0].numpy(), checks.all(axis=1).astype(np.float32))
+    assert columns[0, 0, 0] == 1.0 and columns[0, 1, 0] == 0.0
+    assert columns[0, 1, COMFORT_FEATURE_NAMES.index("hc_lon_acc")] == 0.0
+    with pytest.raises(ValueError, match="ego_history"):
+        comfort_features(pred["trajectory_candidates"], history[0])
+
+
+def test_candidate_features_append_the_comfort_columns_last():
+    pred, status, lidar = _prediction(), _status(5.0), _lidar((44, 32))
+    plain = candidate_features(pred, status, lidar, bev_radius=32.0)
+    with_comfort = candidate_features(pred, status, lidar, bev_radius=32.0, ego_history=_history(5.0))
+    assert with_comfort.shape[-1] == len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)
+    assert torch.equal(with_comfort[..., :len(FEATURE_NAMES)], plain)
+    assert feature_layout(with_comfort.shape[-1]) == FEATURE_NAMES + COMFORT_FEATURE_NAMES
+    assert len({len(layout) for layout in LAYOUTS}) == len(LAYOUTS)  # the width alone names the layout
+    with pytest.raises(ValueError, match="89 features"):
+        feature_layout(89)
+
+
+def test_scorer_layouts_round_trip_and_say_what_they_read(tmp_path):
+    for names, motion, comfort in ((FEATURE_NAMES, False, False), (MOTION_FEATURE_NAMES, True, False),
+                                   (FEATURE_NAMES + COMFORT_FEATURE_NAMES, False, True),
+                                   (MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES, True, True)):
+        scorer = CandidateScorer(len(names), hidden=8)
+        loaded = load_scorer(save_scorer(scorer, tmp_path / f"s{len(names)}.pt"))
+        assert (reads_motion(loaded), reads_comfort(loaded)) == (motion, comfort)
+        x = torch.randn(2, 3, len(names))
+        assert torch.equal(loaded(x), scorer.eval()(x))
+
+
+def test_pie_model_reranks_with_a_comfort_scorer_and_names_the_missing_history(tmp_path):
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    torch.manual_seed(0)
+    path = save_scorer(CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8), tmp_path / "c.pt")
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=path)).eval()
+    features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
+                "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1)}
+    with pytest.raises(KeyError, match=EGO_HISTORY_KEY):
+        with torch.no_grad():
+            model(features)
+    features[EGO_HISTORY_KEY] = torch.cat([_history(3.0), _history(8.0, accel=-1.0)])
+    with torch.no_grad():
+        torch.manual_seed(1)
+        pred = model(features)
+    expected = model._candidate_scorer(candidate_features(
+        pred, features["status_feature"], features["lidar_feature"], model.config.bev_radius,
+        ego_history=features[EGO_HISTORY_KEY])).argmax(dim=-1)
+    assert torch.equal(pred["trajectory_mode"], expected)
