@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--motion-lidar-frames-back", type=int, default=None, metavar="N",
                         help="also fit on the motion LiDAR features (the LiDAR N frames back; pie_agent.lidar_motion): "
                              "the feature cache must be built with agent.config.motion_lidar_frames_back=N")
+    parser.add_argument("--no-comfort", action="store_true",
+                        help="leave out the exact history comfort columns (pie_agent.candidate_comfort; a feature "
+                             "cache written before the ego_history_feature key needs this or a rebuild)")
     parser.add_argument("--epochs", type=int, default=300)
     parser.add_argument("--members", type=int, default=1,
                         help="fit this many seeds (--seed, --seed + 1, ...) that rank together: one ensemble file")
@@ -79,6 +82,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.agent import PIEAgent
     from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_ensemble, fit_scorer, save_scorer
+    from pie_agent.candidate_comfort import EGO_HISTORY_KEY
     from pie_agent.candidate_selection import candidate_metrics, collect_from_cache, score_candidates
     from pie_agent.cli.visualize import choose_config
 
@@ -111,7 +115,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     tokens = tokens[:: max(1, len(tokens) // args.scenes)][: args.scenes]
     print(f"fitting on {len(tokens)} scenes (of {len(cached.tokens)} cached, {len(scored)} in the metric cache)",
           file=sys.stderr)
-    found = collect_from_cache(agent.model, _TokenSubset(cached, tokens), seed=args.seed)
+    comfort = not args.no_comfort
+    if comfort and EGO_HISTORY_KEY not in cached[cached.tokens.index(tokens[0])][0]:
+        raise SystemExit(f"{args.feature_cache}: the cached features lack {EGO_HISTORY_KEY!r} (written before the "
+                         "history comfort columns): rebuild the cache, or pass --no-comfort")
+    found = collect_from_cache(agent.model, _TokenSubset(cached, tokens), seed=args.seed, comfort=comfort)
     worker = "process" if args.workers > 1 else "sequential"
     epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)
     subscores = (candidate_metrics(Path(args.work), found.tokens, epdms.shape[1], SUBSCORE_NAMES)
