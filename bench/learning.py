@@ -345,6 +345,8 @@ def main(argv=None) -> int:
                      "candidate_scorer_path": report["learned_on_training_scenes"]["path"],
                      **cfg.reranker_agent_overrides()}
                     for label, report in selection.items()}
+        # the same re-ranker, first among the candidates that pass history comfort (exact for the agent)
+        reranked.update({f"{name}_hc_gate": {**row, "candidate_scorer_hc_gate": True} for name, row in reranked.items()})
         ablation.update(pie_rows(cfg, core, reranked, runner, "reranked_rows", upstream="candidate_selection"))
     if args.mlp_head_ablation:
         mlp = train_mlp_head(cfg, core, runner)

@@ -42,4 +42,21 @@ def comfort_features(candidates: torch.Tensor, ego_history: torch.Tensor, interv
     return torch.from_numpy(np.stack(rows).astype(np.float32)).to(candidates.device)
 
 
-__all__ = ["EGO_HISTORY_KEY", "COMFORT_FEATURE_NAMES", "ego_history_feature", "comfort_features"]
+def gate_on_comfort(scores, features):
+    """(..., K) scores and (..., K, F) re-ranker features whose last :data:`COMFORT_FEATURE_NAMES` columns are the
+    comfort ones -> the scores with every candidate that fails HC pushed below every one that passes (numpy or
+    torch, same type back). A sample without a passing candidate keeps its scores: the gate never empties a choice.
+    Why a hard gate on top of a learned score: HC is known exactly (not predicted), so the fit need not learn it."""
+    passes = features[..., -len(COMFORT_FEATURE_NAMES)] > 0.5  # (..., K) the hc_pass column
+    if isinstance(scores, torch.Tensor):
+        any_pass = passes.any(dim=-1, keepdim=True)
+        spread = (scores.max(dim=-1, keepdim=True).values - scores.min(dim=-1, keepdim=True).values) + 1.0
+    else:
+        scores, passes = np.asarray(scores, dtype=np.float64), np.asarray(passes)
+        any_pass = passes.any(axis=-1, keepdims=True)
+        spread = np.ptp(scores, axis=-1, keepdims=True) + 1.0
+    # subtracting more than the spread keeps the order within each group and puts all failures below all passes
+    return scores - spread * (any_pass & ~passes)
+
+
+__all__ = ["EGO_HISTORY_KEY", "COMFORT_FEATURE_NAMES", "ego_history_feature", "comfort_features", "gate_on_comfort"]

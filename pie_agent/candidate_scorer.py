@@ -355,9 +355,18 @@ def load_scorer(path) -> nn.Module:
 
 
 @torch.no_grad()
-def choose(scorer: nn.Module, features: np.ndarray) -> np.ndarray:
-    """(N, K, F) features -> (N,) index of the candidate the scorer ranks first."""
-    return scorer.eval()(torch.as_tensor(features, dtype=torch.float32)).argmax(dim=-1).numpy()
+def choose(scorer: nn.Module, features: np.ndarray, hc_gate: bool = False) -> np.ndarray:
+    """(N, K, F) features -> (N,) index of the candidate the scorer ranks first; with ``hc_gate`` (a comfort layout
+    only) first among those that pass history comfort (:func:`pie_agent.candidate_comfort.gate_on_comfort`)."""
+    scores = scorer.eval()(torch.as_tensor(features, dtype=torch.float32))
+    if hc_gate:
+        if not reads_comfort(scorer):
+            raise ValueError(f"choose: hc_gate needs a scorer with the comfort columns, this one reads "
+                             f"{len(_layout(scorer))} features")
+        from pie_agent.candidate_comfort import gate_on_comfort
+
+        scores = gate_on_comfort(scores, torch.as_tensor(features, dtype=torch.float32))
+    return scores.argmax(dim=-1).numpy()
 
 
 @torch.no_grad()

@@ -98,6 +98,8 @@ class PIEConfig:
     drivable_check: bool = False  # pie_agent.model.drivable_check
     drivable_check_threshold: float = 0.5  # a footprint point is off when P(road|centre line|vehicle) < this
     candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
+    # with a comfort scorer: pick first among the candidates that pass history comfort (exact, from the ego history)
+    candidate_scorer_hc_gate: bool = False  # pie_agent.candidate_comfort.gate_on_comfort
     # > 0: also read the LiDAR of the frame this many steps (0.5 s) back, for the re-ranker's motion features
     motion_lidar_frames_back: int = 0  # pie_agent.lidar_motion; 0 = the current frame only (the paper's input)
     # > 0: the network's LiDAR branch also reads the histogram of the frame this many steps back, as one more input
@@ -165,6 +167,8 @@ class PIEConfig:
                 bad("candidate_scorer_path", "must be a path string or None")
             if not self.diffusion_head or self.drivable_check:
                 bad("candidate_scorer_path", "needs the diffusion head's candidates and excludes drivable_check")
+        if self.candidate_scorer_hc_gate and self.candidate_scorer_path is None:
+            bad("candidate_scorer_hc_gate", "gates the learned re-ranker's pick: set candidate_scorer_path too")
         for name in ("motion_lidar_frames_back", "earlier_lidar_input"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 3:

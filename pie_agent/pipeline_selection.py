@@ -216,6 +216,9 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         picks = {"learned": learned, "learned_subscores": learned_heads,
                  "learned_ensemble": choose(ensemble.scorer, test.features)}
         picks["learned_without_comfort"] = choose(plain.scorer, test.features[..., :-len(COMFORT_FEATURE_NAMES)])
+        # HC is exact for the agent: the same scorers, picking first among the candidates that pass it
+        picks["learned_hc_gate"] = choose(fit.scorer, test.features, hc_gate=True)
+        picks["learned_ensemble_hc_gate"] = choose(ensemble.scorer, test.features, hc_gate=True)
         if base is not None:
             picks["learned_without_motion"] = choose(base.scorer, without_motion(test.features))
         report[label] = {

@@ -9,10 +9,10 @@ import torch
 from navsim_ext.common.dataclasses import EgoStatus
 from navsim_ext.pdm.ego_comfort import candidate_comfort_checks
 from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, EGO_HISTORY_KEY, comfort_features, \
-    ego_history_feature
+    ego_history_feature, gate_on_comfort
 from pie_agent.candidate_scorer import (FEATURE_NAMES, LAYOUTS, MOTION_FEATURE_NAMES, CandidateScorer,
-                                        candidate_features, feature_layout, load_scorer, reads_comfort, reads_motion,
-                                        save_scorer)
+                                        candidate_features, choose, feature_layout, load_scorer, reads_comfort,
+                                        reads_motion, save_scorer)
 from tests.test_pie_candidate_scorer import _lidar, _prediction, _status
 
 
@@ -93,3 +93,63 @@ def test_pie_model_reranks_with_a_comfort_scorer_and_names_the_missing_history(t
         pred, features["status_feature"], features["lidar_feature"], model.config.bev_radius,
         ego_history=features[EGO_HISTORY_KEY])).argmax(dim=-1)
     assert torch.equal(pred["trajectory_mode"], expected)
+
+
+def _gate_features(hc_pass) -> np.ndarray:
+    """(N, K, 88) zeros with the hc_pass column set."""
+    features = np.zeros(np.shape(hc_pass) + (len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES),), np.float32)
+    features[..., len(FEATURE_NAMES)] = hc_pass
+    return features
+
+
+def test_hc_gate_puts_every_failure_below_every_pass_and_keeps_each_order():
+    scores = np.array([[5.0, -2.0, 1.0, 0.5], [3.0, 2.0, 1.0, 0.0], [0.1, 0.3, 0.2, -9.0]])
+    hc_pass = np.array([[0, 1, 1, 0], [0, 0, 0, 0], [1, 0, 1, 1]])
+    gated = gate_on_comfort(scores, _gate_features(hc_pass))
+    for row, passes in zip(gated, hc_pass.astype(bool)):
+        if passes.any() and (~passes).any():
+            assert row[passes].min() > row[~passes].max()
+    np.testing.assert_array_equal(gated.argmax(axis=1), [2, 0, 2])  # a sample without a pass keeps its pick
+    np.testing.assert_array_equal(np.argsort(gated, axis=1)[1], np.argsort(scores, axis=1)[1])
+    # the same on torch tensors, same type back
+    gated_t = gate_on_comfort(torch.as_tensor(scores), torch.as_tensor(_gate_features(hc_pass)))
+    assert isinstance(gated_t, torch.Tensor)
+    np.testing.assert_allclose(gated_t.numpy(), gated)
+
+
+def test_choose_with_the_gate_needs_a_comfort_scorer():
+    torch.manual_seed(0)
+    scorer = CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8)
+    features = _gate_features(np.array([[1, 0, 0], [0, 0, 1]])) + np.random.default_rng(0).normal(
+        size=(2, 3, len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES))).astype(np.float32) * \
+        (np.arange(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)) != len(FEATURE_NAMES))
+    np.testing.assert_array_equal(choose(scorer, features, hc_gate=True), [0, 2])
+    with pytest.raises(ValueError, match="comfort columns"):
+        choose(CandidateScorer(len(FEATURE_NAMES), hidden=8), features[..., :len(FEATURE_NAMES)], hc_gate=True)
+
+
+def test_pie_model_hc_gate_picks_a_comfortable_candidate_and_refuses_a_plain_scorer(tmp_path):
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    with pytest.raises(ValueError, match="candidate_scorer_path"):
+        PIEConfig.tiny(candidate_scorer_hc_gate=True)
+    plain = save_scorer(CandidateScorer(len(FEATURE_NAMES), hidden=8), tmp_path / "plain.pt")
+    with pytest.raises(ValueError, match="no history comfort columns"):
+        PIEModel(PIEConfig.tiny(candidate_scorer_path=plain, candidate_scorer_hc_gate=True))
+    torch.manual_seed(0)
+    path = save_scorer(CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8), tmp_path / "c.pt")
+    model = PIEModel(PIEConfig.tiny(candidate_scorer_path=path, candidate_scorer_hc_gate=True)).eval()
+    features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
+                "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1),
+                EGO_HISTORY_KEY: torch.cat([_history(3.0), _history(8.0, accel=-1.0)])}
+    with torch.no_grad():
+        torch.manual_seed(1)
+        pred = model(features)
+    columns = candidate_features(pred, features["status_feature"], features["lidar_feature"],
+                                 model.config.bev_radius, ego_history=features[EGO_HISTORY_KEY])
+    expected = gate_on_comfort(model._candidate_scorer(columns), columns).argmax(dim=-1)
+    assert torch.equal(pred["trajectory_mode"], expected)
+    passes = columns[..., len(FEATURE_NAMES)] > 0.5
+    for sample, mode in enumerate(pred["trajectory_mode"]):
+        assert passes[sample, mode] or not passes[sample].any()

@@ -83,12 +83,15 @@ class PIEModel(nn.Module):
         # so PIE checkpoints load with or without it.
         self._candidate_scorer = None
         if config.candidate_scorer_path is not None:
-            from pie_agent.candidate_scorer import load_scorer, reads_motion  # lazy: only this option needs it
+            from pie_agent.candidate_scorer import load_scorer, reads_comfort, reads_motion  # lazy: only this needs it
 
             self.__dict__["_candidate_scorer"] = load_scorer(config.candidate_scorer_path)
             if reads_motion(self._candidate_scorer) and not config.motion_lidar_frames_back:
                 raise ValueError(f"candidate scorer file {config.candidate_scorer_path} reads the motion LiDAR "
                                  "features: set PIEConfig.motion_lidar_frames_back to the frames it was fitted with")
+            if config.candidate_scorer_hc_gate and not reads_comfort(self._candidate_scorer):
+                raise ValueError(f"candidate scorer file {config.candidate_scorer_path} has no history comfort columns: "
+                                 "PIEConfig.candidate_scorer_hc_gate needs a scorer fitted with them")
 
     # ------------------------------------------------------------------ inputs
     def _check_features(self, features: Dict[str, torch.Tensor]) -> None:
@@ -227,7 +230,12 @@ class PIEModel(nn.Module):
                                       self.config.drivable_check_threshold, previous_lidar=previous_lidar,
                                       ego_history=ego_history)
         with torch.no_grad():
-            mode = self._candidate_scorer.to(features.device)(features).argmax(dim=-1)
+            scores = self._candidate_scorer.to(features.device)(features)
+        if self.config.candidate_scorer_hc_gate:  # HC is exact here, so a hard rule rather than a learned preference
+            from pie_agent.candidate_comfort import gate_on_comfort
+
+            scores = gate_on_comfort(scores, features)
+        mode = scores.argmax(dim=-1)
         rows = torch.arange(len(mode), device=mode.device)
         pred.update(trajectory_mode_unchecked=pred["trajectory_mode"], trajectory_mode=mode,
                     trajectory=pred["trajectory_candidates"][rows, mode])
