@@ -59,13 +59,15 @@ def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant
     if "pie_raw" in epdms:
         pairs.append(("pie", "pie_raw"))
     pairs += [(row, row.rsplit("_", 1)[0]) for row in epdms if row.endswith(("_drivable", "_reranked"))]  # vs plain
+    pairs += [(row, row[:-len("_hc_gate")]) for row in epdms if row.endswith("_hc_gate")]  # vs the ungated re-ranker
     return {f"{row} - {base}": paired_score_difference(epdms[row], epdms[base], seed=seed) for row, base in pairs}
 
 
 def selection_differences(cfg, selection: Dict[str, Any]) -> None:
     """Adds ``<pick>_minus_head`` for each learned pick and the oracle (EPDMS points, 95 % paired-bootstrap interval
-    over the test scenes) and, with the motion LiDAR, ``learned_minus_learned_without_motion``, to each inference's
-    candidate-selection report, from the step's saved per-candidate matrix."""
+    over the test scenes) and the paired effect of one change on the same candidates (``learned_minus_learned_without_
+    motion`` / ``_without_comfort``, ``learned_hc_gate_minus_learned``, where the step saved both picks) to each
+    inference's candidate-selection report, from the step's saved per-candidate matrix."""
     import numpy as np
 
     from navsim_ext.evaluation.compare import paired_score_difference
@@ -78,7 +80,10 @@ def selection_differences(cfg, selection: Dict[str, Any]) -> None:
                                                                 "learned_without_motion") if name in saved]
         for name, values in picks + [("oracle", epdms.max(axis=1))]:
             report[f"{name}_minus_head"] = paired_score_difference(dict(zip(tokens, values)), head, seed=cfg.seed)
-        if "learned_without_motion" in saved:  # the same candidates and fit, with / without the earlier frame
-            report["learned_minus_learned_without_motion"] = paired_score_difference(
-                dict(zip(tokens, epdms[rows, saved["learned"]])),
-                dict(zip(tokens, epdms[rows, saved["learned_without_motion"]])), seed=cfg.seed)
+        # the same candidates, one change each: the earlier frame, the comfort columns, the HC gate
+        for better, worse in (("learned", "learned_without_motion"), ("learned", "learned_without_comfort"),
+                              ("learned_hc_gate", "learned"), ("learned_ensemble_hc_gate", "learned_ensemble")):
+            if better in saved and worse in saved:
+                report[f"{better}_minus_{worse}"] = paired_score_difference(
+                    dict(zip(tokens, epdms[rows, saved[better]])), dict(zip(tokens, epdms[rows, saved[worse]])),
+                    seed=cfg.seed)
