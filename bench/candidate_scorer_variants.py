@@ -8,7 +8,8 @@ features recomputed from the checkpoint and the sub-scores read from the per-can
 compares fitting variants: listwise temperature, sub-score heads and what ranks (``selection``), width, an ensemble of seeds, and - when
 the run had ``--scorer-world-scenes`` - how much of the scorer world's scenes it learns from (``world_fraction``:
 0 = the PIE training scenes alone; the world's scenes follow them, as in the step) and - when it had
-``--motion-lidar-frames-back`` - the same fits without the motion LiDAR columns (``no_motion``). Each
+``--motion-lidar-frames-back`` - the same fits without the motion LiDAR columns (``no_motion``), and - with the
+history comfort columns - the fits without them (``no_comfort``) and the pick gated on HC (``hc_gate``). Each
 variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
 over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
 and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
@@ -55,6 +56,8 @@ WORLD_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with a scorer world: the r
 COMFORT_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the history comfort columns (sets of session 15 on)
     "listwise_t0.5_no_comfort": {"without": ("hc_",)},  # what the exact history comfort adds
     "listwise_t0.5_no_comfort_ensemble3": {"without": ("hc_",), "members": 3},
+    "listwise_t0.5_hc_gate": {"hc_gate": True},  # the default fit, first among the HC-passing candidates
+    "listwise_t0.5_ensemble3_hc_gate": {"members": 3, "hc_gate": True},
 }
 MOTION_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the motion LiDAR features (--motion-lidar-frames-back)
     "listwise_t0.5_no_motion": {"without": ("static_", "moving_")},  # what the earlier frame adds
@@ -159,6 +162,7 @@ def fit(data: Dict[str, np.ndarray], rows: np.ndarray, options: Dict[str, Any], 
     options = dict(options)
     rows = variant_rows(options, np.asarray(rows), data["training_scenes"], len(data["epdms"]))
     options.pop("world_fraction", None)
+    options.pop("hc_gate", None)  # a rule at the pick, not a fit option
     members = options.pop("members", 1)
     subscores = data["subscores"][rows] if options.pop("subscores", False) else None
     features = data["features"][rows][..., columns(options, data["features"].shape[-1])]
@@ -208,7 +212,9 @@ def evaluate(args) -> Dict[str, Any]:
         test_scores, cv_scores = [], []
         for seed in range(args.seeds):
             scorer = fit(train, np.arange(len(train["epdms"])), options, seed)
-            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options, width)])]
+            gate = bool(options.get("hc_gate"))
+            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options, width)],
+                                                     hc_gate=gate)]
             test_scores.append(100 * float(picked.mean()))
             if seed == 0:
                 first_picks[name] = picked
@@ -216,7 +222,7 @@ def evaluate(args) -> Dict[str, Any]:
             for fold in folds:
                 rest = np.setdiff1d(np.arange(len(train["epdms"])), fold)
                 chosen = choose(fit(train, rest, options, seed),
-                                train["features"][fold][..., columns(options, width)])
+                                train["features"][fold][..., columns(options, width)], hc_gate=gate)
                 held.append(train["epdms"][fold, chosen])
             cv_scores.append(100 * float(np.concatenate(held).mean()))
         results[name] = {"options": options, "test_epdms_mean": round(float(np.mean(test_scores)), 2),

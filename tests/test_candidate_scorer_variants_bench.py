@@ -86,3 +86,34 @@ def test_motion_sets_add_the_fits_without_the_motion_columns(tmp_path):
     # without the motion columns the good candidate is a guess (1 in 4); with them the fit finds it far more often
     assert variants["listwise_t0.5_no_motion"]["test_epdms_mean"] < 45
     assert variants["listwise_t0.5"]["test_epdms_mean"] > variants["listwise_t0.5_no_motion"]["test_epdms_mean"] + 15
+
+
+def test_comfort_sets_add_the_hc_gate_which_skips_uncomfortable_candidates(tmp_path):
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
+    from pie_agent.candidate_scorer import FEATURE_NAMES
+
+    bench = _bench()
+    names = FEATURE_NAMES + COMFORT_FEATURE_NAMES
+    hc = len(FEATURE_NAMES)  # the hc_pass column
+    rng = np.random.default_rng(2)
+    train, test = _scored_set(rng, 200, prefix="a", names=names), _scored_set(rng, 80, prefix="t", names=names)
+    train["features"][..., hc] = 1.0  # the fit learns "feature 0 ranks" only: every training candidate passes HC
+    # on the test scenes some candidates fail HC and score 0; the good one is the best feature 0 among the rest
+    passes = rng.random(test["epdms"].shape) < 0.6
+    passes[:, 0] = True
+    test["features"][..., hc] = passes
+    signal = np.where(passes, test["features"][..., 0], -np.inf)
+    test["epdms"] = (signal == signal.max(axis=1, keepdims=True)).astype(np.float64)
+    runs = tmp_path / "runs"
+    for folder, file, data in (("candidates_t0_train", "training_set.npz", train),
+                               ("candidates_t0", "test_set.npz", test)):
+        (runs / folder).mkdir(parents=True)
+        np.savez(runs / folder / file, **data)
+    out = tmp_path / "variants.json"
+    assert bench.main(["--work", str(tmp_path), "--seeds", "1", "--folds", "2", "--threads", "1",
+                       "--variants", "listwise_t0.5_hc_gate", "--out", str(out)]) == 0
+    variants = json.loads(out.read_text())["variants"]
+    assert set(variants) == {"listwise_t0.5", "listwise_t0.5_hc_gate"}
+    ungated = 100 * float((test["features"][..., 0].argmax(axis=1) == signal.argmax(axis=1)).mean())
+    assert variants["listwise_t0.5"]["test_epdms_mean"] < ungated + 10  # the plain fit walks into HC failures
+    assert variants["listwise_t0.5_hc_gate"]["test_epdms_mean"] > variants["listwise_t0.5"]["test_epdms_mean"] + 15
