@@ -34,9 +34,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pie_agent.candidate_scorer import PROFILE_NAMES  # noqa: E402  (after the path: run from a checkout)
+
 VARIANTS: Dict[str, Dict[str, Any]] = {  # name -> fit_scorer keyword arguments; "listwise_t0.5" is the default fit
     "listwise_t0.5_no_lidar": {"without": "lidar"},  # what the LiDAR clearance adds
     "listwise_t0.5_no_edge": {"without": "edge"},  # what the margin to the predicted road edge adds
+    # the 56 per-pose columns out (the summaries keep their extremes): fewer inputs, less to overfit on 1,000 scenes
+    "listwise_t0.5_no_profiles": {"without": PROFILE_NAMES},
     "listwise_t0.5": {},
     "listwise_t1": {"temperature": 1.0},
     "listwise_t2": {"temperature": 2.0},
@@ -58,6 +62,7 @@ COMFORT_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the history comfort
     "listwise_t0.5_no_comfort_ensemble3": {"without": ("hc_",), "members": 3},
     "listwise_t0.5_hc_gate": {"hc_gate": True},  # the default fit, first among the HC-passing candidates
     "listwise_t0.5_ensemble3_hc_gate": {"members": 3, "hc_gate": True},
+    "listwise_t0.5_no_profiles_hc_gate": {"without": PROFILE_NAMES, "hc_gate": True},
 }
 MOTION_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the motion LiDAR features (--motion-lidar-frames-back)
     "listwise_t0.5_no_motion": {"without": ("static_", "moving_")},  # what the earlier frame adds

@@ -117,3 +117,13 @@ def test_comfort_sets_add_the_hc_gate_which_skips_uncomfortable_candidates(tmp_p
     ungated = 100 * float((test["features"][..., 0].argmax(axis=1) == signal.argmax(axis=1)).mean())
     assert variants["listwise_t0.5"]["test_epdms_mean"] < ungated + 10  # the plain fit walks into HC failures
     assert variants["listwise_t0.5_hc_gate"]["test_epdms_mean"] > variants["listwise_t0.5"]["test_epdms_mean"] + 15
+
+
+def test_no_profiles_keeps_the_summaries_the_status_and_the_comfort_columns():
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
+    from pie_agent.candidate_scorer import FEATURE_NAMES, STATUS_NAMES, SUMMARY_NAMES, feature_layout
+
+    bench = _bench()
+    width = len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)
+    kept = [feature_layout(width)[i] for i in bench.columns(bench.VARIANTS["listwise_t0.5_no_profiles"], width)]
+    assert tuple(kept) == SUMMARY_NAMES + STATUS_NAMES + COMFORT_FEATURE_NAMES
