@@ -178,11 +178,25 @@ def fit(data: Dict[str, np.ndarray], rows: np.ndarray, options: Dict[str, Any], 
     return fit_scorer(features, data["epdms"][rows], seed=seed, subscores=subscores, **options).scorer
 
 
+def pick(scorer, features: np.ndarray, kept: np.ndarray, gate: bool) -> np.ndarray:
+    """(N,) index the scorer ranks first from the ``kept`` columns of (N, K, F) ``features``; with ``gate`` first
+    among the HC-passing candidates, read from the full features (a variant may drop columns, never the verdict)."""
+    import torch
+
+    from pie_agent.candidate_comfort import gate_on_comfort
+
+    with torch.no_grad():
+        scores = scorer.eval()(torch.as_tensor(features[..., kept], dtype=torch.float32))
+    if gate:
+        scores = gate_on_comfort(scores, torch.as_tensor(features, dtype=torch.float32))
+    return scores.argmax(dim=-1).numpy()
+
+
 def evaluate(args) -> Dict[str, Any]:
     import torch
 
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import choose, feature_layout
+    from pie_agent.candidate_scorer import feature_layout
     from pie_agent.pipeline_selection import stack_sets
 
     torch.set_num_threads(args.threads)
@@ -218,16 +232,14 @@ def evaluate(args) -> Dict[str, Any]:
         for seed in range(args.seeds):
             scorer = fit(train, np.arange(len(train["epdms"])), options, seed)
             gate = bool(options.get("hc_gate"))
-            picked = test["epdms"][rows_test, choose(scorer, test["features"][..., columns(options, width)],
-                                                     hc_gate=gate)]
+            picked = test["epdms"][rows_test, pick(scorer, test["features"], columns(options, width), gate)]
             test_scores.append(100 * float(picked.mean()))
             if seed == 0:
                 first_picks[name] = picked
             held = []
             for fold in folds:
                 rest = np.setdiff1d(np.arange(len(train["epdms"])), fold)
-                chosen = choose(fit(train, rest, options, seed),
-                                train["features"][fold][..., columns(options, width)], hc_gate=gate)
+                chosen = pick(fit(train, rest, options, seed), train["features"][fold], columns(options, width), gate)
                 held.append(train["epdms"][fold, chosen])
             cv_scores.append(100 * float(np.concatenate(held).mean()))
         results[name] = {"options": options, "test_epdms_mean": round(float(np.mean(test_scores)), 2),

@@ -111,9 +111,12 @@ def test_comfort_sets_add_the_hc_gate_which_skips_uncomfortable_candidates(tmp_p
         np.savez(runs / folder / file, **data)
     out = tmp_path / "variants.json"
     assert bench.main(["--work", str(tmp_path), "--seeds", "1", "--folds", "2", "--threads", "1",
-                       "--variants", "listwise_t0.5_hc_gate", "--out", str(out)]) == 0
+                       "--variants", "listwise_t0.5_hc_gate,listwise_t0.5_no_profiles_hc_gate", "--out", str(out)]) == 0
     variants = json.loads(out.read_text())["variants"]
-    assert set(variants) == {"listwise_t0.5", "listwise_t0.5_hc_gate"}
+    assert set(variants) == {"listwise_t0.5", "listwise_t0.5_hc_gate", "listwise_t0.5_no_profiles_hc_gate"}
+    # fewer columns, the same gate: it reads the verdict from the full features
+    assert variants["listwise_t0.5_no_profiles_hc_gate"]["test_epdms_mean"] > \
+        variants["listwise_t0.5"]["test_epdms_mean"] + 15
     ungated = 100 * float((test["features"][..., 0].argmax(axis=1) == signal.argmax(axis=1)).mean())
     assert variants["listwise_t0.5"]["test_epdms_mean"] < ungated + 10  # the plain fit walks into HC failures
     assert variants["listwise_t0.5_hc_gate"]["test_epdms_mean"] > variants["listwise_t0.5"]["test_epdms_mean"] + 15
