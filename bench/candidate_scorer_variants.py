@@ -229,9 +229,9 @@ def evaluate(args) -> Dict[str, Any]:
     for name, options in variants.items():
         start = time.perf_counter()
         test_scores, cv_scores = [], []
+        gate = bool(options.get("hc_gate"))
         for seed in range(args.seeds):
             scorer = fit(train, np.arange(len(train["epdms"])), options, seed)
-            gate = bool(options.get("hc_gate"))
             picked = test["epdms"][rows_test, pick(scorer, test["features"], columns(options, width), gate)]
             test_scores.append(100 * float(picked.mean()))
             if seed == 0:

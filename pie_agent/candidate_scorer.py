@@ -376,7 +376,8 @@ def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> fl
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
-__all__ = ["SUMMARY_NAMES", "PROFILE_NAMES", "STATUS_NAMES", "FEATURE_NAMES", "MOTION_FEATURE_NAMES", "LAYOUTS", "feature_layout", "reads_motion", "reads_comfort",
+__all__ = ["SUMMARY_NAMES", "PROFILE_NAMES", "STATUS_NAMES", "FEATURE_NAMES", "MOTION_FEATURE_NAMES", "LAYOUTS",
+           "feature_layout", "reads_motion", "reads_comfort",
            "SUBSCORE_NAMES", "SELECTIONS",
            "candidate_features", "composed_epdms", "CandidateScorer", "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
            "ScorerFit", "save_scorer", "load_scorer"]
