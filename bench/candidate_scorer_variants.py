@@ -9,7 +9,8 @@ compares fitting variants: listwise temperature, sub-score heads and what ranks 
 the run had ``--scorer-world-scenes`` - how much of the scorer world's scenes it learns from (``world_fraction``:
 0 = the PIE training scenes alone; the world's scenes follow them, as in the step) and - when it had
 ``--motion-lidar-frames-back`` - the same fits without the motion LiDAR columns (``no_motion``), and - with the
-history comfort columns - the fits without them (``no_comfort``) and the pick gated on HC (``hc_gate``). Each
+history comfort columns - the fits without them (``no_comfort``) and the pick gated on HC (``hc_gate``), and - with
+the tracked-path columns (sets of session 17 on) - the fits without those (``no_tracked``). Each
 variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
 over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
 and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
@@ -64,6 +65,10 @@ COMFORT_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the history comfort
     "listwise_t0.5_ensemble3_hc_gate": {"members": 3, "hc_gate": True},
     "listwise_t0.5_no_profiles_hc_gate": {"without": PROFILE_NAMES, "hc_gate": True},
 }
+TRACKED_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the tracked-path columns (pie_agent.tracked_path)
+    "listwise_t0.5_no_tracked": {"without": ("tracked_",)},  # what judging the driven path adds
+    "listwise_t0.5_no_tracked_hc_gate": {"without": ("tracked_",), "hc_gate": True},
+}
 MOTION_VARIANTS: Dict[str, Dict[str, Any]] = {  # only with the motion LiDAR features (--motion-lidar-frames-back)
     "listwise_t0.5_no_motion": {"without": ("static_", "moving_")},  # what the earlier frame adds
     "listwise_t0.5_no_motion_ensemble3": {"without": ("static_", "moving_"), "members": 3},
@@ -98,8 +103,9 @@ def load_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str,
 
 def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict[str, Dict[str, np.ndarray]]:
     """The sets of a work folder the step wrote before it kept them (or with another feature layout): features
-    recomputed from the checkpoint (the candidates must come out as the scored ones: checked), EPDMS and sub-scores
-    read from the evaluation folders; written as the step's ``training_set.npz`` / ``test_set.npz``."""
+    recomputed from the checkpoint in this version's layout, with the ego-history columns (the candidates must come
+    out as the scored ones: checked), EPDMS and sub-scores read from the evaluation folders; written as the step's
+    ``training_set.npz`` / ``test_set.npz``."""
     from hydra.utils import instantiate
 
     from navsim_ext.compat import SceneLoader
@@ -125,11 +131,11 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
         if name == "train":
             cache = CacheOnlyDataset(runs / f"cache_{TRAINED['pie']}", agent.get_feature_builders(), [],
                                      show_progress=False)
-            found = collect_from_cache(agent.model, _TokenSubset(cache, tokens), seed=0)
+            found = collect_from_cache(agent.model, _TokenSubset(cache, tokens), seed=0, comfort=True)
         else:
             loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
                                  instantiate(split_filter(world, "test")), sensor_config=agent.get_sensor_config())
-            found = collect_candidates(agent, loader, tokens, seed=0)
+            found = collect_candidates(agent, loader, tokens, seed=0, comfort=True)
         for index in range(k):
             with np.load(folder / f"candidate_{index:02d}.npz") as saved:
                 if not np.allclose(saved["poses"], found.candidates[:, index], atol=1e-4):
@@ -214,6 +220,8 @@ def evaluate(args) -> Dict[str, Any]:
         variants.update(MOTION_VARIANTS)
     if any(name.startswith("hc_") for name in layout):
         variants.update(COMFORT_VARIANTS)
+    if any(name.startswith("tracked_") for name in layout):
+        variants.update(TRACKED_VARIANTS)
     train["training_scenes"] = training_scenes
     if args.variants:
         unknown = sorted(set(args.variants) - set(variants))

@@ -66,7 +66,7 @@ def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant
 def selection_differences(cfg, selection: Dict[str, Any]) -> None:
     """Adds ``<pick>_minus_head`` for each learned pick and the oracle (EPDMS points, 95 % paired-bootstrap interval
     over the test scenes) and the paired effect of one change on the same candidates (``learned_minus_learned_without_
-    motion`` / ``_without_comfort``, ``learned_hc_gate_minus_learned``, where the step saved both picks) to each
+    motion`` / ``_without_ego_history`` (``_without_comfort`` in sessions 15-16), ``learned_hc_gate_minus_learned``, where the step saved both picks) to each
     inference's candidate-selection report, from the step's saved per-candidate matrix."""
     import numpy as np
 
@@ -80,8 +80,9 @@ def selection_differences(cfg, selection: Dict[str, Any]) -> None:
                                                                 "learned_without_motion") if name in saved]
         for name, values in picks + [("oracle", epdms.max(axis=1))]:
             report[f"{name}_minus_head"] = paired_score_difference(dict(zip(tokens, values)), head, seed=cfg.seed)
-        # the same candidates, one change each: the earlier frame, the comfort columns, the HC gate
-        for better, worse in (("learned", "learned_without_motion"), ("learned", "learned_without_comfort"),
+        # the same candidates, one change each: the earlier frame, the ego-history columns, the HC gate
+        for better, worse in (("learned", "learned_without_motion"), ("learned", "learned_without_ego_history"),
+                              ("learned", "learned_without_comfort"),
                               ("learned_hc_gate", "learned"), ("learned_ensemble_hc_gate", "learned_ensemble")):
             if better in saved and worse in saved:
                 report[f"{better}_minus_{worse}"] = paired_score_difference(

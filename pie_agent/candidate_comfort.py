@@ -25,10 +25,12 @@ def ego_history_feature(ego_statuses) -> torch.Tensor:
     return torch.from_numpy(ego_history_array(ego_statuses))
 
 
-def comfort_features(candidates: torch.Tensor, ego_history: torch.Tensor, interval: float = 0.5) -> torch.Tensor:
+def comfort_features(candidates: torch.Tensor, ego_history: torch.Tensor, interval: float = 0.5,
+                     simulated=None) -> torch.Tensor:
     """(B, K, P, 3) candidate poses in the current rear-axle frame and (B, H, 7) histories -> (B, K, 7) float32
     :data:`COMFORT_FEATURE_NAMES` (1.0 = comfortable / within the bound). One LQR + bicycle simulation of the K
-    candidates per sample on the CPU (~5 ms for 20)."""
+    candidates per sample on the CPU (~5 ms for 20), or none with ``simulated`` (B, K, 41, 11), the caller's
+    :func:`pie_agent.tracked_path.simulate_batch` of the same inputs."""
     if candidates.ndim != 4 or ego_history.ndim != 3 or len(candidates) != len(ego_history) or \
             ego_history.shape[-1] != len(HISTORY_COLUMNS):
         raise ValueError(f"comfort_features: candidates {tuple(candidates.shape)} must be (B, K, P, 3) and "
@@ -36,8 +38,9 @@ def comfort_features(candidates: torch.Tensor, ego_history: torch.Tensor, interv
     poses = candidates.detach().double().cpu().numpy()
     history = ego_history.detach().double().cpu().numpy()
     rows = []
-    for sample_poses, sample_history in zip(poses, history):
-        checks = candidate_comfort_checks(sample_poses, sample_history, interval)  # (K, 6)
+    for index, (sample_poses, sample_history) in enumerate(zip(poses, history)):
+        checks = candidate_comfort_checks(sample_poses, sample_history, interval,
+                                          None if simulated is None else simulated[index])  # (K, 6)
         rows.append(np.concatenate([checks.all(axis=-1, keepdims=True), checks], axis=-1))
     return torch.from_numpy(np.stack(rows).astype(np.float32)).to(candidates.device)
 

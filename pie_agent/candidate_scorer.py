@@ -26,11 +26,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from navsim_ext.pdm.config import PDMScorerConfig
+from pie_agent.agent_clearance import agent_clearance
 from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, comfort_features
-from pie_agent.lidar_clearance import CLEARANCE_CAP, footprint_grid, lidar_clearance
+from pie_agent.lidar_clearance import CLEARANCE_CAP, LIDAR_BLOCKED, footprint_grid, lidar_clearance
 from pie_agent.lidar_motion import MOTION_NAMES, motion_features
-from pie_agent.model.drivable_check import (EGO_LENGTH, EGO_WIDTH, drivable_margin, drivable_probability,
-                                           off_drivable_counts, sample_bev)
+from pie_agent.model.drivable_check import (EDGE_CAP, drivable_margin, drivable_probability, off_drivable_counts,
+                                           sample_bev)
+from pie_agent.tracked_path import TRACKED_FEATURE_NAMES, simulate_batch, tracked_features
 
 SUMMARY_NAMES = ("score", "score_minus_best", "off_drivable", "progress", "progress_vs_best", "speed_jump",
                  "max_accel", "max_jerk", "max_yaw_rate", "final_lateral", "min_clearance", "overlap_steps",
@@ -42,9 +44,11 @@ STATUS_NAMES = ("command_left", "command_straight", "command_right", "command_un
 FEATURE_NAMES = SUMMARY_NAMES + PROFILE_NAMES + STATUS_NAMES
 # with an earlier LiDAR frame (PIEConfig.motion_lidar_frames_back > 0): clearances to static / moving returns appended
 MOTION_FEATURE_NAMES = FEATURE_NAMES + MOTION_NAMES
-# with the ego history (pie_agent.candidate_comfort): each candidate's exact HC verdicts appended last
-LAYOUTS = (FEATURE_NAMES, MOTION_FEATURE_NAMES, FEATURE_NAMES + COMFORT_FEATURE_NAMES,
-           MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES)
+# with the ego history: the tracked path's columns (pie_agent.tracked_path), then each candidate's exact HC
+# verdicts last (pie_agent.candidate_comfort; gate_on_comfort reads them from the end)
+EGO_HISTORY_NAMES = TRACKED_FEATURE_NAMES + COMFORT_FEATURE_NAMES
+LAYOUTS = (FEATURE_NAMES, MOTION_FEATURE_NAMES, FEATURE_NAMES + EGO_HISTORY_NAMES,
+           MOTION_FEATURE_NAMES + EGO_HISTORY_NAMES)
 # the per-candidate sub-scores of the v2 per-token CSV (navsim_ext.evaluation.results.V2_SUBSCORES): the four
 # multiplicative ones, then the weighted EP, TTC, LK, HC; EC compares two frames, not one candidate, so it is left out
 SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
@@ -52,21 +56,18 @@ SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving
                   "history_comfort")
 SELECTIONS = ("listwise", "subscores", "sum")
 DT = 0.5  # seconds between the candidates' poses (NAVSIM: 8 poses over 4 s)
-EDGE_CAP = 5.0  # metres: margins to the predicted road edge beyond this are all "far"
-LIDAR_BLOCKED = 1.0  # metres from the footprint grid to a LiDAR return: a blocked pose (grid spacing ~1.2 m)
-EGO_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))
 
 
 def feature_layout(num_features: int) -> Tuple[str, ...]:
     """The feature names of a scorer reading ``num_features`` inputs, one of :data:`LAYOUTS` (the widths differ):
-    :data:`FEATURE_NAMES`, optionally followed by :data:`MOTION_NAMES` and then by
-    :data:`COMFORT_FEATURE_NAMES`; ValueError for any other width."""
+    :data:`FEATURE_NAMES`, optionally followed by :data:`MOTION_NAMES` and then by :data:`EGO_HISTORY_NAMES`
+    (tracked path, then history comfort); ValueError for any other width."""
     for names in LAYOUTS:
         if num_features == len(names):
             return names
     raise ValueError(f"candidate scorer: {num_features} features, this version computes "
-                     f"{' / '.join(str(len(names)) for names in LAYOUTS)} (current LiDAR; + motion LiDAR; + history "
-                     "comfort; + both)")
+                     f"{' / '.join(str(len(names)) for names in LAYOUTS)} (current LiDAR; + motion LiDAR; + ego history "
+                     "(tracked path, comfort); + both)")
 
 
 def _layout(scorer: nn.Module) -> Tuple[str, ...]:
@@ -94,8 +95,9 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     BEV head's drivable probability under the pose, clearance to the predicted agents and to the current LiDAR
     returns) and the ego status; with ``previous_lidar`` (B, 1, R, R), an earlier frame's histogram in the current
     ego frame, (B, K, len(MOTION_FEATURE_NAMES)): the :mod:`pie_agent.lidar_motion` features appended; with
-    ``ego_history`` (B, H, 7), :data:`pie_agent.candidate_comfort.EGO_HISTORY_KEY`, the seven
-    :data:`COMFORT_FEATURE_NAMES` last.
+    ``ego_history`` (B, H, 7), :data:`pie_agent.candidate_comfort.EGO_HISTORY_KEY`, :data:`EGO_HISTORY_NAMES` last:
+    the tracked path's :data:`pie_agent.tracked_path.TRACKED_FEATURE_NAMES`, then the seven
+    :data:`COMFORT_FEATURE_NAMES` (one LQR + bicycle simulation of the candidates serves both).
 
     pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
     ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
@@ -116,7 +118,7 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     heading = torch.cat([torch.zeros_like(poses[..., :1, 2]), poses[..., 2]], dim=-1)
     yaw_rate = torch.atan2(torch.sin(torch.diff(heading, dim=-1)), torch.cos(torch.diff(heading, dim=-1))) / DT
     progress = steps.norm(dim=-1).sum(dim=-1)  # path length (B, K)
-    per_pose_clearance = _agent_clearance(poses, pred, agent_threshold)  # (B, K, P)
+    per_pose_clearance = agent_clearance(poses, pred, agent_threshold, DT)  # (B, K, P)
     clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
     to_returns = lidar_clearance(lidar, poses, bev_radius)  # (B, K, P) metres, at most CLEARANCE_CAP
     edge = drivable_margin(pred["bev_semantic_map"], footprint_grid(poses).reshape(b, -1, 2), bev_radius, threshold,
@@ -144,26 +146,12 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     if previous_lidar is not None:
         features = torch.cat([features, motion_features(lidar, previous_lidar.to(lidar.device), poses, bev_radius)],
                              dim=-1)
-    if ego_history is not None:
-        features = torch.cat([features, comfort_features(poses, ego_history).to(features.device)], dim=-1)
+    if ego_history is not None:  # one simulation of the candidates serves both groups
+        simulated = simulate_batch(poses, ego_history)
+        tracked = tracked_features(simulated, poses, pred, lidar, bev_radius, threshold, agent_threshold)
+        comfort = comfort_features(poses, ego_history, simulated=simulated)
+        features = torch.cat([features, tracked.to(features.device), comfort.to(features.device)], dim=-1)
     return features
-
-
-def _agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], threshold: float) -> torch.Tensor:
-    """(B, K, P) per pose: the smallest distance from the candidate's (rear-axle) point to the centres of the
-    confident predicted agents moved at constant (predicted) velocity, minus both bounding radii - a coarse proxy
-    the scorer learns to read, not a collision test; 20 m without a confident agent."""
-    states = pred["agent_states"].float()  # (B, N, 5)
-    confident = pred["agent_labels"].float().sigmoid() >= threshold  # (B, N)
-    velocity = pred.get("agent_velocities")
-    velocity = torch.zeros_like(states[..., :2]) if velocity is None else velocity.float()
-    p = poses.shape[2]
-    times = torch.arange(1, p + 1, dtype=poses.dtype, device=poses.device) * DT  # (P,)
-    future = states[:, None, :, :2] + times[:, None, None] * velocity[:, None]  # (B, P, N, 2)
-    radius = 0.5 * states[..., 3:5].norm(dim=-1)  # (B, N)
-    gap = (poses[:, :, :, None, :2] - future[:, None]).norm(dim=-1) - radius[:, None, None] - EGO_RADIUS  # (B,K,P,N)
-    gap = gap.masked_fill(~confident[:, None, None, :], 20.0)
-    return gap.amin(dim=-1) if gap.shape[-1] else torch.full(poses.shape[:3], 20.0)
 
 
 def composed_epdms(probabilities: torch.Tensor) -> torch.Tensor:
@@ -339,8 +327,8 @@ def load_scorer(path) -> nn.Module:
     if names not in [list(layout) for layout in LAYOUTS]:
         raise ValueError(f"candidate scorer file {path} was trained on {len(names)} features {names[:3]}..., this "
                          f"version computes {len(FEATURE_NAMES)} {list(FEATURE_NAMES[:3])}... (or "
-                         f"{', '.join(str(len(layout)) for layout in LAYOUTS[1:])} with the motion LiDAR / history "
-                         "comfort features): refit it")
+                         f"{', '.join(str(len(layout)) for layout in LAYOUTS[1:])} with the motion LiDAR / ego history "
+                         "features): refit it")
     subscores = list(saved.get("subscore_names", []))
     if subscores and subscores != list(SUBSCORE_NAMES):
         raise ValueError(f"candidate scorer file {path} predicts sub-scores {subscores}, this version knows "

@@ -38,7 +38,7 @@ class CandidateSet:
     scores: np.ndarray  # (N, K) the head's classification scores
     off_drivable: np.ndarray  # (N, K) footprint points the BEV head calls non-drivable
     features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features (F: one of its LAYOUTS: with
-    # the motion LiDAR and / or the history comfort columns)
+    # the motion LiDAR and / or the ego-history columns: tracked path, history comfort)
 
 
 def _history(features: Dict[str, Any], key: str, comfort: bool) -> Optional[torch.Tensor]:
@@ -55,7 +55,7 @@ def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: to
                   ego_history: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
     """Batched predictions -> the CandidateSet arrays of those samples (motion features with ``previous_lidar`` when
     ``config.motion_lidar_frames_back`` asks for them: the network may read the frame without the re-ranker;
-    history comfort columns with ``ego_history``)."""
+    ego-history columns - tracked path and history comfort - with ``ego_history``)."""
     if not config.motion_lidar_frames_back:
         previous_lidar = None
     off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], config.bev_radius,

@@ -17,6 +17,7 @@ from pie_agent.model.drivable_check import EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, 
 CLEARANCE_CAP = 10.0  # metres: farther than this counts as free (and outside the LiDAR frame)
 # a 5 x 3 grid over the footprint (1.3 m x 1.15 m apart): every point of it is within 0.86 m of a grid point, so a
 # return under the car reads as nearly 0 - the centre and the corners alone would leave 1.3 m gaps unseen
+LIDAR_BLOCKED = 1.0  # metres from the footprint grid to a LiDAR return: a blocked pose (grid spacing ~1.2 m)
 GRID_LONGITUDINAL = (-0.5, -0.25, 0.0, 0.25, 0.5)
 GRID_LATERAL = (-0.5, 0.0, 0.5)
 

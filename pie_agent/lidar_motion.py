@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from pie_agent.lidar_clearance import CLEARANCE_CAP, lidar_clearance
 
 MOTION_TOLERANCE_CELLS = 1  # an earlier return within this many cells (0.25 m each at 256 over 64 m) = static
-MOTION_BLOCKED = 1.0  # metres, as pie_agent.candidate_scorer.LIDAR_BLOCKED
+MOTION_BLOCKED = 1.0  # metres, as pie_agent.lidar_clearance.LIDAR_BLOCKED
 NUM_POSES = 8
 MOTION_NAMES = ("static_min_clearance", "static_blocked_steps", "moving_min_clearance", "moving_blocked_steps") + \
     tuple(f"{kind}_{i}" for kind in ("static", "moving") for i in range(NUM_POSES))

@@ -129,12 +129,11 @@ def _set_summary(arrays: Dict[str, np.ndarray]) -> Dict[str, Any]:
 
 
 def without_motion(features: np.ndarray) -> np.ndarray:
-    """(..., F) features of a motion layout (``MOTION_FEATURE_NAMES`` + ``COMFORT_FEATURE_NAMES``) -> the same
-    without the motion columns: ``FEATURE_NAMES`` + ``COMFORT_FEATURE_NAMES``."""
-    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+    """(..., F) features of a motion layout (``MOTION_FEATURE_NAMES`` + ``EGO_HISTORY_NAMES``) -> the same
+    without the motion columns: ``FEATURE_NAMES`` + ``EGO_HISTORY_NAMES``."""
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES
 
-    return np.concatenate([features[..., :len(FEATURE_NAMES)], features[..., -len(COMFORT_FEATURE_NAMES):]], axis=-1)
+    return np.concatenate([features[..., :len(FEATURE_NAMES)], features[..., -len(EGO_HISTORY_NAMES):]], axis=-1)
 
 
 def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer_scenes: int,
@@ -145,9 +144,9 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     scenes follow the training scenes in the fit - so the fit's held-out tenth (the last scenes) is scorer-world
     scenes, which PIE has not trained on either."""
     from navsim_ext.training.dataset import CacheOnlyDataset
-    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, EGO_HISTORY_KEY
+    from pie_agent.candidate_comfort import EGO_HISTORY_KEY
     from pie_agent.features import PIEFeatureBuilder
-    from pie_agent.candidate_scorer import FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, fit_ensemble, \
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, fit_ensemble, \
         fit_scorer, save_scorer
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache, \
         score_candidates, selection_report
@@ -203,9 +202,10 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         heads_path = save_scorer(with_heads.scorer, train_work / "candidate_scorer_subscores.pt", inference=label,
                                  scenes=scenes)
         save_scorer(ensemble.scorer, train_work / "candidate_scorer_ensemble.pt", inference=label, scenes=scenes)
-        # the same candidates without the motion / the comfort columns: what the earlier frame / the history adds
+        # the same candidates without the motion / the ego-history columns (tracked path + comfort): what the
+        # earlier frame / the history adds
         base = fit_scorer(without_motion(fit_set["features"]), fit_set["epdms"], seed=cfg.seed) if motion else None
-        plain = fit_scorer(fit_set["features"][..., :-len(COMFORT_FEATURE_NAMES)], fit_set["epdms"], seed=cfg.seed)
+        plain = fit_scorer(fit_set["features"][..., :-len(EGO_HISTORY_NAMES)], fit_set["epdms"], seed=cfg.seed)
         loader = loader or test_loader(cfg, agent.get_sensor_config())
         test = collect_candidates(agent, loader, loader.tokens, seed=cfg.seed, comfort=True)
         test_epdms = score_candidates(test, test_work, str(cfg.work / "metric_cache_v2"), test_split(cfg),
@@ -215,7 +215,7 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
         learned, learned_heads = choose(fit.scorer, test.features), choose(with_heads.scorer, test.features)
         picks = {"learned": learned, "learned_subscores": learned_heads,
                  "learned_ensemble": choose(ensemble.scorer, test.features)}
-        picks["learned_without_comfort"] = choose(plain.scorer, test.features[..., :-len(COMFORT_FEATURE_NAMES)])
+        picks["learned_without_ego_history"] = choose(plain.scorer, test.features[..., :-len(EGO_HISTORY_NAMES)])
         # HC is exact for the agent: the same scorers, picking first among the candidates that pass it
         picks["learned_hc_gate"] = choose(fit.scorer, test.features, hc_gate=True)
         picks["learned_ensemble_hc_gate"] = choose(ensemble.scorer, test.features, hc_gate=True)
@@ -245,8 +245,7 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     ``--inference-starts`` value; ``--candidate-starts`` narrows it, the expensive part): every candidate of every test
     scene scored, the head's pick against a perfect selector and a learned re-ranker."""
     from pie_agent.agent import PIEAgent
-    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES
     from pie_agent.config import PIEConfig
     from pie_agent.pipeline import pie_agent_config
 
@@ -267,7 +266,7 @@ def run_candidate_selection(cfg: PipelineConfig, core: Dict[str, Any], runner, s
     parts = ("", "_train") + (("_scorer_world",) if cfg.scorer_world_scenes else ())
     owned = [cfg.work / f"candidates_{label}{part}" for label in inferences for part in parts]
     settings = {"inferences": inferences, "scorer_scenes": scorer_scenes,
-                "scorer_features": len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)}  # + history comfort (session 15)
+                "scorer_features": len(FEATURE_NAMES) + len(EGO_HISTORY_NAMES)}  # + tracked path, comfort (session 17)
     settings.update(motion)  # only when set: earlier work folders keep their keys
     upstream = ["train_pie", "metric_caches"]
     if cfg.scorer_world_scenes:  # only then in the key: earlier work folders keep theirs

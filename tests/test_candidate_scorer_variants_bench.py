@@ -90,13 +90,15 @@ def test_motion_sets_add_the_fits_without_the_motion_columns(tmp_path):
 
 def test_comfort_sets_add_the_hc_gate_which_skips_uncomfortable_candidates(tmp_path):
     from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES
 
     bench = _bench()
-    names = FEATURE_NAMES + COMFORT_FEATURE_NAMES
-    hc = len(FEATURE_NAMES)  # the hc_pass column
+    names = FEATURE_NAMES + EGO_HISTORY_NAMES
+    hc = len(names) - len(COMFORT_FEATURE_NAMES)  # the hc_pass column
     rng = np.random.default_rng(2)
     train, test = _scored_set(rng, 200, prefix="a", names=names), _scored_set(rng, 80, prefix="t", names=names)
+    for data in (train, test):  # the tracked-path columns carry nothing here: zero, not 14 more noise inputs
+        data["features"][..., len(FEATURE_NAMES):hc] = 0.0
     train["features"][..., hc] = 1.0  # the fit learns "feature 0 ranks" only: every training candidate passes HC
     # on the test scenes some candidates fail HC and score 0; the good one is the best feature 0 among the rest
     passes = rng.random(test["epdms"].shape) < 0.6
@@ -122,11 +124,14 @@ def test_comfort_sets_add_the_hc_gate_which_skips_uncomfortable_candidates(tmp_p
     assert variants["listwise_t0.5_hc_gate"]["test_epdms_mean"] > variants["listwise_t0.5"]["test_epdms_mean"] + 15
 
 
-def test_no_profiles_keeps_the_summaries_the_status_and_the_comfort_columns():
-    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
-    from pie_agent.candidate_scorer import FEATURE_NAMES, STATUS_NAMES, SUMMARY_NAMES, feature_layout
+def test_no_profiles_keeps_the_summaries_the_status_and_the_ego_history_columns():
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES, STATUS_NAMES, SUMMARY_NAMES, \
+        feature_layout
 
     bench = _bench()
-    width = len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)
+    width = len(FEATURE_NAMES) + len(EGO_HISTORY_NAMES)
     kept = [feature_layout(width)[i] for i in bench.columns(bench.VARIANTS["listwise_t0.5_no_profiles"], width)]
-    assert tuple(kept) == SUMMARY_NAMES + STATUS_NAMES + COMFORT_FEATURE_NAMES
+    assert tuple(kept) == SUMMARY_NAMES + STATUS_NAMES + EGO_HISTORY_NAMES
+    no_tracked = bench.columns(bench.TRACKED_VARIANTS["listwise_t0.5_no_tracked"], width)
+    assert [feature_layout(width)[i] for i in no_tracked] == \
+        [name for name in feature_layout(width) if not name.startswith("tracked_")]

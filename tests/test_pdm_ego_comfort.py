@@ -10,7 +10,8 @@ from navsim_ext.common.dataclasses import EgoStatus
 from navsim_ext.common.se2 import absolute_to_relative_poses
 from navsim_ext.pdm import load_metric_cache
 from navsim_ext.pdm.ego_comfort import (COMFORT_CHECK_NAMES, candidate_comfort_checks, candidate_history_comfort,
-                                        ego_history_array)
+                                        ego_history_array, simulate_candidates)
+from navsim_ext.pdm.scorer import pdm_score_batch
 from tests._pdm_helpers import expected, reference_dir
 
 
@@ -32,6 +33,24 @@ def test_agent_side_hc_equals_the_official_hc_on_every_reference_pair(shared_dir
     ours, official = np.concatenate(ours), np.concatenate(official)
     assert len(ours) == 340 and 0 < (official == 0).sum() < len(official)
     np.testing.assert_array_equal(ours, official)
+
+
+def test_agent_side_simulation_is_the_path_the_scorer_drives(shared_dir):
+    """From the current status alone, the simulated path of each reference trajectory equals the scorer's own
+    (simulated_states, global frame) moved into the current rear-axle frame; velocities are body-frame in both."""
+    compared = 0
+    for scene in list(expected(shared_dir, "v2")["scenes"].values())[:6]:
+        cache = load_metric_cache(os.path.join(reference_dir(shared_dir), "v2", scene["cache_file"]))
+        poses = np.array([c["poses"] for c in scene["candidates"]])
+        ours = simulate_candidates(poses, _local_history(cache))
+        theirs = np.stack([row["simulated_states"] for row in pdm_score_batch(cache, poses)])
+        assert ours.shape == theirs.shape
+        for mine, scored in zip(ours, theirs):
+            np.testing.assert_allclose(mine[:, :3], absolute_to_relative_poses(cache.ego_state[:3], scored[:, :3]),
+                                       atol=1e-6)
+            np.testing.assert_allclose(mine[:, 3:], scored[:, 3:], atol=1e-6)
+            compared += 1
+    assert compared >= 6
 
 
 def _straight_history(speed: float, accel: float = 0.0, frames: int = 4, interval: float = 0.5) -> np.ndarray:
@@ -71,3 +90,7 @@ def test_bad_input_is_refused():
         candidate_comfort_checks(np.zeros((1, 8, 3)), np.zeros((4, 5)))
     with pytest.raises(ValueError, match="non-finite"):
         candidate_comfort_checks(np.full((1, 8, 3), np.nan), _straight_history(5.0))
+    with pytest.raises(ValueError, match="simulate_candidates: candidates must be"):
+        simulate_candidates(np.zeros((8, 3)), _straight_history(5.0))
+    with pytest.raises(ValueError, match=r"simulated \(3, 41, 11\) must be \(2, 41, 11\)"):
+        candidate_comfort_checks(np.zeros((2, 8, 3)), _straight_history(5.0), simulated=np.zeros((3, 41, 11)))

@@ -10,10 +10,12 @@ from navsim_ext.common.dataclasses import EgoStatus
 from navsim_ext.pdm.ego_comfort import candidate_comfort_checks
 from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, EGO_HISTORY_KEY, comfort_features, \
     ego_history_feature, gate_on_comfort
-from pie_agent.candidate_scorer import (FEATURE_NAMES, LAYOUTS, MOTION_FEATURE_NAMES, CandidateScorer,
+from pie_agent.candidate_scorer import (EGO_HISTORY_NAMES, FEATURE_NAMES, LAYOUTS, MOTION_FEATURE_NAMES, CandidateScorer,
                                         candidate_features, choose, feature_layout, load_scorer, reads_comfort,
                                         reads_motion, save_scorer)
 from tests.test_pie_candidate_scorer import _lidar, _prediction, _status
+
+HC = len(FEATURE_NAMES + EGO_HISTORY_NAMES) - len(COMFORT_FEATURE_NAMES)  # the hc_pass column of the plain layout
 
 
 def _history(speed: float, accel: float = 0.0, frames: int = 4) -> torch.Tensor:
@@ -50,13 +52,13 @@ def test_comfort_columns_are_the_exact_checks_and_flag_a_hard_stop():
         comfort_features(pred["trajectory_candidates"], history[0])
 
 
-def test_candidate_features_append_the_comfort_columns_last():
+def test_candidate_features_append_the_ego_history_columns_comfort_last():
     pred, status, lidar = _prediction(), _status(5.0), _lidar((44, 32))
     plain = candidate_features(pred, status, lidar, bev_radius=32.0)
     with_comfort = candidate_features(pred, status, lidar, bev_radius=32.0, ego_history=_history(5.0))
-    assert with_comfort.shape[-1] == len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)
+    assert with_comfort.shape[-1] == len(FEATURE_NAMES + EGO_HISTORY_NAMES)
     assert torch.equal(with_comfort[..., :len(FEATURE_NAMES)], plain)
-    assert feature_layout(with_comfort.shape[-1]) == FEATURE_NAMES + COMFORT_FEATURE_NAMES
+    assert feature_layout(with_comfort.shape[-1]) == FEATURE_NAMES + EGO_HISTORY_NAMES
     assert len({len(layout) for layout in LAYOUTS}) == len(LAYOUTS)  # the width alone names the layout
     with pytest.raises(ValueError, match="89 features"):
         feature_layout(89)
@@ -64,8 +66,8 @@ def test_candidate_features_append_the_comfort_columns_last():
 
 def test_scorer_layouts_round_trip_and_say_what_they_read(tmp_path):
     for names, motion, comfort in ((FEATURE_NAMES, False, False), (MOTION_FEATURE_NAMES, True, False),
-                                   (FEATURE_NAMES + COMFORT_FEATURE_NAMES, False, True),
-                                   (MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES, True, True)):
+                                   (FEATURE_NAMES + EGO_HISTORY_NAMES, False, True),
+                                   (MOTION_FEATURE_NAMES + EGO_HISTORY_NAMES, True, True)):
         scorer = CandidateScorer(len(names), hidden=8)
         loaded = load_scorer(save_scorer(scorer, tmp_path / f"s{len(names)}.pt"))
         assert (reads_motion(loaded), reads_comfort(loaded)) == (motion, comfort)
@@ -78,7 +80,7 @@ def test_pie_model_reranks_with_a_comfort_scorer_and_names_the_missing_history(t
     from pie_agent.model.pie import PIEModel
 
     torch.manual_seed(0)
-    path = save_scorer(CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8), tmp_path / "c.pt")
+    path = save_scorer(CandidateScorer(len(FEATURE_NAMES + EGO_HISTORY_NAMES), hidden=8), tmp_path / "c.pt")
     model = PIEModel(PIEConfig.tiny(candidate_scorer_path=path)).eval()
     features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
                 "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1)}
@@ -96,9 +98,9 @@ def test_pie_model_reranks_with_a_comfort_scorer_and_names_the_missing_history(t
 
 
 def _gate_features(hc_pass) -> np.ndarray:
-    """(N, K, 88) zeros with the hc_pass column set."""
-    features = np.zeros(np.shape(hc_pass) + (len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES),), np.float32)
-    features[..., len(FEATURE_NAMES)] = hc_pass
+    """(N, K, 102) zeros with the hc_pass column set."""
+    features = np.zeros(np.shape(hc_pass) + (len(FEATURE_NAMES + EGO_HISTORY_NAMES),), np.float32)
+    features[..., HC] = hc_pass
     return features
 
 
@@ -119,10 +121,10 @@ def test_hc_gate_puts_every_failure_below_every_pass_and_keeps_each_order():
 
 def test_choose_with_the_gate_needs_a_comfort_scorer():
     torch.manual_seed(0)
-    scorer = CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8)
+    scorer = CandidateScorer(len(FEATURE_NAMES + EGO_HISTORY_NAMES), hidden=8)
     features = _gate_features(np.array([[1, 0, 0], [0, 0, 1]])) + np.random.default_rng(0).normal(
-        size=(2, 3, len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES))).astype(np.float32) * \
-        (np.arange(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES)) != len(FEATURE_NAMES))
+        size=(2, 3, len(FEATURE_NAMES + EGO_HISTORY_NAMES))).astype(np.float32) * \
+        (np.arange(len(FEATURE_NAMES + EGO_HISTORY_NAMES)) != HC)
     np.testing.assert_array_equal(choose(scorer, features, hc_gate=True), [0, 2])
     with pytest.raises(ValueError, match="comfort columns"):
         choose(CandidateScorer(len(FEATURE_NAMES), hidden=8), features[..., :len(FEATURE_NAMES)], hc_gate=True)
@@ -138,7 +140,7 @@ def test_pie_model_hc_gate_picks_a_comfortable_candidate_and_refuses_a_plain_sco
     with pytest.raises(ValueError, match="no history comfort columns"):
         PIEModel(PIEConfig.tiny(candidate_scorer_path=plain, candidate_scorer_hc_gate=True))
     torch.manual_seed(0)
-    path = save_scorer(CandidateScorer(len(FEATURE_NAMES) + len(COMFORT_FEATURE_NAMES), hidden=8), tmp_path / "c.pt")
+    path = save_scorer(CandidateScorer(len(FEATURE_NAMES + EGO_HISTORY_NAMES), hidden=8), tmp_path / "c.pt")
     model = PIEModel(PIEConfig.tiny(candidate_scorer_path=path, candidate_scorer_hc_gate=True)).eval()
     features = {"camera_feature": torch.rand(2, 3, 64, 256), "lidar_feature": torch.rand(2, 1, 64, 64),
                 "status_feature": torch.cat([torch.eye(4)[:2], torch.rand(2, 4)], dim=1),
@@ -150,6 +152,6 @@ def test_pie_model_hc_gate_picks_a_comfortable_candidate_and_refuses_a_plain_sco
                                  model.config.bev_radius, ego_history=features[EGO_HISTORY_KEY])
     expected = gate_on_comfort(model._candidate_scorer(columns), columns).argmax(dim=-1)
     assert torch.equal(pred["trajectory_mode"], expected)
-    passes = columns[..., len(FEATURE_NAMES)] > 0.5
+    passes = columns[..., HC] > 0.5
     for sample, mode in enumerate(pred["trajectory_mode"]):
         assert passes[sample, mode] or not passes[sample].any()

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from pie_agent.bev_semantic import ROAD
-from pie_agent.candidate_scorer import (EGO_RADIUS, FEATURE_NAMES, candidate_features, choose, fit_scorer,
+from pie_agent.agent_clearance import EGO_RADIUS
+from pie_agent.candidate_scorer import (FEATURE_NAMES, candidate_features, choose, fit_scorer,
                                         listwise_loss)
 
 

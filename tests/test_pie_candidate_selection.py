@@ -96,16 +96,20 @@ def test_collect_candidates_of_a_tiny_agent(monkeypatch):
     assert np.array_equal(again.candidates, found.candidates)  # seeded noise
     with pytest.raises(ValueError, match="no candidates"):
         collect_candidates(PIEAgent(config={**TINY, "diffusion_head": False}), loader, loader.tokens[:1])
-    # with comfort: the same features, then the exact HC checks of each candidate from the scene's own ego history
+    # with the ego history: the same features, the tracked path's columns, then the exact HC checks of each
+    # candidate from the scene's own ego history
     from navsim_ext.pdm.ego_comfort import candidate_comfort_checks, ego_history_array
-    from pie_agent.candidate_scorer import FEATURE_NAMES
+    from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES
 
     comfort = collect_candidates(agent, loader, loader.tokens[:2], progress=False, comfort=True)
+    assert comfort.features.shape[-1] == len(FEATURE_NAMES + EGO_HISTORY_NAMES)
     assert np.array_equal(comfort.features[..., :len(FEATURE_NAMES)], found.features)
     for row, token in enumerate(loader.tokens[:2]):
         history = ego_history_array(loader.get_agent_input_from_token(token).ego_statuses)
         checks = candidate_comfort_checks(comfort.candidates[row], history)
-        np.testing.assert_array_equal(comfort.features[row, :, len(FEATURE_NAMES) + 1:], checks.astype(np.float32))
+        np.testing.assert_array_equal(comfort.features[row, :, -len(COMFORT_FEATURE_NAMES) + 1:],
+                                      checks.astype(np.float32))
 
 
 class _CachedSamples(torch.utils.data.Dataset):

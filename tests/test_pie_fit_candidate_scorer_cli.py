@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from _pie_agent_helpers import TINY, synthetic_world, use_world_maps, world_loader
-from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES
+from pie_agent.candidate_scorer import EGO_HISTORY_NAMES
 from pie_agent.candidate_scorer import FEATURE_NAMES
 
 
@@ -51,10 +51,10 @@ def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
     assert summary["scenes"] >= 2 and 0.0 <= summary["head_epdms"] <= summary["oracle_epdms"] <= 100.0
     saved = torch.load(out, weights_only=True)
     assert saved["metadata"]["inference_start_timestep"] == 0
-    assert saved["feature_names"] == list(FEATURE_NAMES + COMFORT_FEATURE_NAMES)  # history comfort by default
+    assert saved["feature_names"] == list(FEATURE_NAMES + EGO_HISTORY_NAMES)  # tracked path + history comfort by default
     model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(out), inference_start_timestep=0))
     assert model._candidate_scorer is not None
-    assert main([*args[:-1], str(caches / "plain.pt"), "--no-comfort"]) == 0
+    assert main([*args[:-1], str(caches / "plain.pt"), "--no-ego-history"]) == 0
     capsys.readouterr()
     assert torch.load(caches / "plain.pt", weights_only=True)["feature_names"] == list(FEATURE_NAMES)
     assert main(args) == 0  # a rerun resumes the finished journals
@@ -105,8 +105,8 @@ def test_fit_cli_with_the_motion_lidar(caches, capsys):
             "--motion-lidar-frames-back", "2"]
     assert main([*args, "--feature-cache", str(caches / "features_motion")]) == 0
     capsys.readouterr()
-    assert torch.load(out, weights_only=True)["feature_names"] == list(MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES)
+    assert torch.load(out, weights_only=True)["feature_names"] == list(MOTION_FEATURE_NAMES + EGO_HISTORY_NAMES)
     model = PIEModel(PIEConfig.tiny(candidate_scorer_path=str(out), motion_lidar_frames_back=2))
-    assert model._candidate_scorer.net[0].in_features == len(MOTION_FEATURE_NAMES + COMFORT_FEATURE_NAMES)
+    assert model._candidate_scorer.net[0].in_features == len(MOTION_FEATURE_NAMES + EGO_HISTORY_NAMES)
     with pytest.raises(SystemExit, match="motion_lidar_frames_back=2"):  # the plain cache lacks the earlier frame
         main([*args, "--feature-cache", str(caches / "features")])

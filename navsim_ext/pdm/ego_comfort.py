@@ -52,29 +52,51 @@ def past_states(history: np.ndarray, interval: float = 0.5) -> Optional[np.ndarr
     return sample_states_us(times, states[:, :3], sample, states[:, 3:8])
 
 
-def candidate_comfort_checks(candidates: np.ndarray, history: np.ndarray, interval: float = 0.5) -> np.ndarray:
-    """The six HC bounds of each candidate, as the v2 scorer would evaluate them.
-
-    :param candidates: (K, P, 3) poses (x, y, heading) in the current rear-axle frame at ``interval``, 2*interval,
-        ... seconds. :param history: (H, 7) :data:`HISTORY_COLUMNS`, oldest first, the last row the current frame.
-    :return: (K, 6) bool, True = within the bound (:data:`COMFORT_CHECK_NAMES`); HC passes where a row is all True.
-    """
+def _check_inputs(candidates: np.ndarray, history: np.ndarray, what: str) -> tuple:
     candidates = np.asarray(candidates, dtype=np.float64)
     history = np.asarray(history, dtype=np.float64)
     if candidates.ndim != 3 or candidates.shape[-1] != 3 or not len(candidates):
-        raise ValueError(f"candidate_comfort_checks: candidates must be (K, P, 3) with K >= 1, got {candidates.shape}")
+        raise ValueError(f"{what}: candidates must be (K, P, 3) with K >= 1, got {candidates.shape}")
     if history.ndim != 2 or history.shape[-1] != len(HISTORY_COLUMNS) or not len(history):
-        raise ValueError(f"candidate_comfort_checks: history must be (H, {len(HISTORY_COLUMNS)}), got {history.shape}")
+        raise ValueError(f"{what}: history must be (H, {len(HISTORY_COLUMNS)}), got {history.shape}")
     if not (np.all(np.isfinite(candidates)) and np.all(np.isfinite(history))):
-        raise ValueError("candidate_comfort_checks: non-finite candidates or history")
+        raise ValueError(f"{what}: non-finite candidates or history")
+    return candidates, history
+
+
+def simulate_candidates(candidates: np.ndarray, history: np.ndarray, interval: float = 0.5) -> np.ndarray:
+    """The path the scorer will drive for each candidate: its LQR tracker on the kinematic bicycle from the current
+    status, as in :func:`navsim_ext.pdm.scorer.pdm_score_batch`, in the current rear-axle frame.
+
+    :param candidates: (K, P, 3) poses (x, y, heading) in the current rear-axle frame at ``interval``, 2*interval,
+        ... seconds. :param history: (H, 7) :data:`HISTORY_COLUMNS`, oldest first, the last row the current frame.
+    :return: (K, NUM_POSES + 1, 11) StateIndex rows 0.1 s apart, the first the current state.
+    """
+    candidates, history = _check_inputs(candidates, history, "simulate_candidates")
     current = _states(history[-1:])[0]
     current[:3] = 0.0  # the candidates' frame is the current rear axle
     # the current frame's own pose in the history is ~0 already; using exactly 0 keeps both halves consistent
-    prefix = past_states(history, interval)
     proposals = proposal_states_from_relative_poses(current, candidates, interval, NUM_POSES, DT)
-    simulated = simulate(current, proposals, DT)
+    return simulate(current, proposals, DT)
+
+
+def candidate_comfort_checks(candidates: np.ndarray, history: np.ndarray, interval: float = 0.5,
+                             simulated: Optional[np.ndarray] = None) -> np.ndarray:
+    """The six HC bounds of each candidate, as the v2 scorer would evaluate them.
+
+    :param candidates: (K, P, 3) and :param history: (H, 7) as in :func:`simulate_candidates`; :param simulated:
+        its result for these inputs when the caller has it already (the simulation is most of the cost).
+    :return: (K, 6) bool, True = within the bound (:data:`COMFORT_CHECK_NAMES`); HC passes where a row is all True.
+    """
+    candidates, history = _check_inputs(candidates, history, "candidate_comfort_checks")
+    prefix = past_states(history, interval)
     if prefix is None:
         return np.ones((len(candidates), len(COMFORT_CHECK_NAMES)), dtype=bool)
+    if simulated is None:
+        simulated = simulate_candidates(candidates, history, interval)
+    elif simulated.shape[:2] != (len(candidates), NUM_POSES + 1):
+        raise ValueError(f"candidate_comfort_checks: simulated {simulated.shape} must be ({len(candidates)}, "
+                         f"{NUM_POSES + 1}, 11)")
     return comfort_checks_with_history(simulated, prefix, DT)
 
 

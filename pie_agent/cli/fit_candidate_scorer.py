@@ -63,9 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--motion-lidar-frames-back", type=int, default=None, metavar="N",
                         help="also fit on the motion LiDAR features (the LiDAR N frames back; pie_agent.lidar_motion): "
                              "the feature cache must be built with agent.config.motion_lidar_frames_back=N")
-    parser.add_argument("--no-comfort", action="store_true",
-                        help="leave out the exact history comfort columns (pie_agent.candidate_comfort; a feature "
-                             "cache written before the ego_history_feature key needs this or a rebuild)")
+    parser.add_argument("--no-ego-history", "--no-comfort", dest="no_comfort", action="store_true",
+                        help="leave out the columns read from the ego history: the tracked path "
+                             "(pie_agent.tracked_path) and the exact history comfort (pie_agent.candidate_comfort); "
+                             "a feature cache written before the ego_history_feature key needs this or a rebuild")
     parser.add_argument("--epochs", type=int, default=300)
     parser.add_argument("--members", type=int, default=1,
                         help="fit this many seeds (--seed, --seed + 1, ...) that rank together: one ensemble file")
@@ -118,7 +119,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     comfort = not args.no_comfort
     if comfort and EGO_HISTORY_KEY not in cached[cached.tokens.index(tokens[0])][0]:
         raise SystemExit(f"{args.feature_cache}: the cached features lack {EGO_HISTORY_KEY!r} (written before the "
-                         "history comfort columns): rebuild the cache, or pass --no-comfort")
+                         "history comfort columns): rebuild the cache, or pass --no-ego-history")
     found = collect_from_cache(agent.model, _TokenSubset(cached, tokens), seed=args.seed, comfort=comfort)
     worker = "process" if args.workers > 1 else "sequential"
     epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)

@@ -20,6 +20,7 @@ from pie_agent.bev_semantic import CENTERLINE, ROAD, VEHICLE
 DRIVABLE_CLASSES = (ROAD, CENTERLINE, VEHICLE)
 # nuPlan's Pacifica (navsim_ext.pdm.vehicle.PACIFICA): the footprint the scorer's DAC tests
 EGO_LENGTH, EGO_WIDTH, EGO_REAR_AXLE_TO_CENTER = 5.176, 2.297, 1.461
+EDGE_CAP = 5.0  # metres: margins to the predicted road edge beyond this are all "far"
 
 
 def footprint_points(poses: torch.Tensor, length: float = EGO_LENGTH, width: float = EGO_WIDTH,
@@ -74,7 +75,7 @@ def capped_distance(targets: np.ndarray, spacing: Tuple[float, float], cap: floa
 
 
 def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: float, threshold: float = 0.5,
-                    cap: float = 5.0) -> torch.Tensor:
+                    cap: float = EDGE_CAP) -> torch.Tensor:
     """(B, C, H, W) logits and (B, M, 2) ego-frame points -> (B, M) metres from each point to the nearest pixel
     whose drivable probability is below ``threshold`` (0 on such a pixel), at most ``cap``; ``cap`` outside the
     BEV frame (not judged). A margin, where the off-drivable count is only a yes / no."""
