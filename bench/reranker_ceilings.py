@@ -8,10 +8,11 @@ not a planner: every column here is privileged.
 
 - **Self-scoring worlds** (no fit): each candidate scored by our PDM scorer in a copy of the scene whose objects
   are the *current* ones (frame 0 of the cache) moved at constant velocity (``cv``; from the first 0.1 s of each
-  track) or standing still (``static``), red lights frozen, the true map, no human filter; the pick is the best
-  candidate of that world (ties: the head's score) - perfect perception, no prediction of the other agents.
+  track), braking from it at 3 m/s^2 (``brake``) or standing still (``static``), red lights frozen, the true map, no
+  human filter; the pick is the best candidate of that world, or of the mean / minimum over the three (ties: the
+  head's score) - perfect perception, no prediction of the other agents beyond these hypotheses.
 - **Privileged columns in the fit** (3 seeds, the default fit of the learning bench otherwise): the sub-scores and
-  EPDMS of both worlds (all; the object-based NC and TTC only; the map-based DAC, DDC, LK, TLC and EP only; DAC or
+  EPDMS of the cv and static worlds, or of all three (``worlds3``) (all; the object-based NC and TTC only; the map-based DAC, DDC, LK, TLC and EP only; DAC or
   EP alone), and drivable-area compliance on the true map judged along the candidate's own poses (``raw``), along
   the path the scorer's LQR + bicycle simulation drives (``tracked``; what :mod:`pie_agent.tracked_path` reads on
   the predicted BEV), and along that path but only where PIE's BEV frame reaches (``tracked_in_frame``: x in
@@ -30,7 +31,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -41,10 +42,13 @@ WORLD_KEYS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_dir
               "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
               "history_comfort", "pdm_score")
 OBJECTS, MAP = (0, 5), (1, 2, 6, 3, 4)  # indices into WORLD_KEYS: NC, TTC / DAC, DDC, LK, TLC, EP
+BRAKE = 3.0  # m/s^2: the "brake" world's deceleration of every moving object (a firm, not an emergency, stop)
 COLUMN_VARIANTS: Dict[str, Any] = {  # name -> what is appended to the re-ranker's own features
     "default": None,
     "+worlds_all": ("worlds", tuple(range(len(WORLD_KEYS)))),
     "+worlds_objects_nc_ttc": ("worlds", OBJECTS),
+    "+worlds3_all": ("worlds3", tuple(range(len(WORLD_KEYS)))),
+    "+worlds3_objects_nc_ttc": ("worlds3", OBJECTS),
     "+worlds_map_dac_ddc_lk_tlc_ep": ("worlds", MAP),
     "+cv_world_dac": ("cv", (1,)),
     "+cv_world_ep": ("cv", (4,)),
@@ -54,17 +58,30 @@ COLUMN_VARIANTS: Dict[str, Any] = {  # name -> what is appended to the re-ranker
 }
 
 
-def frozen_world(cache, moving: bool):
-    """A copy of ``cache`` whose future holds only the objects of frame 0, at constant velocity (``moving``) or
-    standing, with the red lights of frame 0, scored without the human filter."""
+WORLDS = {"cv": None, "brake": BRAKE, "static": 0.0}  # name -> deceleration (m/s^2; None: constant velocity)
+
+
+def frozen_world(cache, deceleration: Optional[float]):
+    """A copy of ``cache`` whose future holds only the objects of frame 0, each moving along its current velocity
+    (from its first 0.1 s) and slowing at ``deceleration`` to a stop (None: never; 0.0 stands for not moving at
+    all), with the red lights of frame 0, scored without the human filter."""
     world = copy.copy(cache)
     present0, corners0 = cache.object_present[0], cache.object_corners[0]
     velocity = np.zeros((len(present0), 2))
     both = present0 & cache.object_present[1]
-    if moving:
+    if deceleration != 0.0:
         velocity[both] = (cache.object_corners[1][both].mean(axis=1) - corners0[both].mean(axis=1)) / 0.1
     times = np.arange(cache.num_frames) * 0.1
-    moved = corners0[None] + velocity[None, :, None, :] * times[:, None, None, None]
+    speed = np.linalg.norm(velocity, axis=-1)  # (K,)
+    if deceleration:  # distance travelled: v t - a t^2 / 2 until standstill at t = v / a
+        stop = speed / deceleration
+        held = np.minimum(times[:, None], stop[None])  # (T, K)
+        distance = speed[None] * held - 0.5 * deceleration * held ** 2
+        direction = np.divide(velocity, speed[:, None], out=np.zeros_like(velocity), where=speed[:, None] > 0)
+        shift = distance[..., None] * direction[None]  # (T, K, 2)
+    else:
+        shift = velocity[None] * times[:, None, None]
+    moved = corners0[None] + shift[:, :, None, :]
     world.object_corners = np.where(present0[None, :, None, None], moved, np.nan)
     world.object_present = np.repeat(present0[None], cache.num_frames, axis=0)
     world.red_light_active = np.repeat(cache.red_light_active[:1], cache.num_frames, axis=0)
@@ -85,7 +102,7 @@ def box_corners(poses: np.ndarray) -> np.ndarray:
 
 
 def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str, np.ndarray]:
-    """One scene's privileged columns: ``cv`` / ``static`` (K, 9) world rows and ``dac`` (K, 3) raw / tracked /
+    """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and ``dac`` (K, 3) raw / tracked /
     tracked-in-frame compliance on the true map."""
     import shapely
 
@@ -94,8 +111,8 @@ def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str,
     from navsim_ext.pdm.scorer import pdm_score_batch
 
     out = {}
-    for name, moving in (("cv", True), ("static", False)):
-        rows = pdm_score_batch(frozen_world(cache, moving), candidates)
+    for name, deceleration in WORLDS.items():
+        rows = pdm_score_batch(frozen_world(cache, deceleration), candidates)
         out[name] = np.array([[np.nan if row[key] is None else row[key] for key in WORLD_KEYS] for row in rows],
                              dtype=np.float64)
     tracked = np.stack([row["simulated_states"][:, :3] for row in rows])  # (K, 41, 3) global; objects do not steer
@@ -146,8 +163,9 @@ def appended(features: np.ndarray, extra: Dict[str, np.ndarray], spec) -> np.nda
     if group == "dac":
         names = ("raw", "tracked", "tracked_in_frame")
         block = extra["dac"][..., [names.index(c) for c in columns]]
-    elif group == "worlds":
-        block = np.concatenate([extra["cv"][..., list(columns)], extra["static"][..., list(columns)]], axis=-1)
+    elif group in ("worlds", "worlds3"):  # cv + static; cv + brake + static
+        names = ("cv", "static") if group == "worlds" else tuple(WORLDS)
+        block = np.concatenate([extra[name][..., list(columns)] for name in names], axis=-1)
     else:
         block = extra[group][..., list(columns)]
     return np.concatenate([features, np.nan_to_num(block, nan=1.0).astype(np.float32)], axis=-1)
@@ -172,8 +190,10 @@ def evaluate(args) -> Dict[str, Any]:
     tokens = [str(t) for t in test["tokens"]]
     head = test["epdms"][rows, test["scores"].argmax(axis=1)]
     rules = {}
-    worlds = {"cv": extra["test"]["cv"][..., -1], "static": extra["test"]["static"][..., -1]}
+    worlds = {name: extra["test"][name][..., -1] for name in WORLDS}
     worlds["mean_cv_static"] = 0.5 * (worlds["cv"] + worlds["static"])
+    worlds["mean_of_3"] = np.mean([worlds[name] for name in WORLDS], axis=0)
+    worlds["min_of_3"] = np.min([worlds[name] for name in WORLDS], axis=0)  # the candidate safest in all three
     for name, value in worlds.items():
         picked = test["epdms"][rows, np.argmax(value + 1e-6 * test["scores"], axis=1)]
         rules[name] = {"test_epdms": round(100 * float(picked.mean()), 2),
