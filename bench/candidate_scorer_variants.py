@@ -198,17 +198,38 @@ def pick(scorer, features: np.ndarray, kept: np.ndarray, gate: bool) -> np.ndarr
     return scores.argmax(dim=-1).numpy()
 
 
-def evaluate(args) -> Dict[str, Any]:
-    import torch
+def work_folder_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options naming a learning-bench work folder's scored sets (shared with bench/reranker_ceilings.py)."""
+    parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run")
+    parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--threads", type=int, default=2)
 
-    from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import feature_layout
-    from pie_agent.pipeline_selection import stack_sets
+
+def scored_sets(args) -> tuple:
+    """(checkpoint path, :func:`load_sets` of ``args.work``) with torch limited to ``args.threads``."""
+    import torch
 
     torch.set_num_threads(args.threads)
     checkpoint = args.checkpoint or str(Path(args.work) / "runs" / "pie_agent_small" / "run" / "checkpoints" /
                                         "last.ckpt")
-    sets = load_sets(Path(args.work), args.label, checkpoint, args.preset)
+    return checkpoint, load_sets(Path(args.work), args.label, checkpoint, args.preset)
+
+
+def write_result(result: Dict[str, Any], out: str) -> None:
+    """The JSON result and the one line that says where it went."""
+    Path(out).write_text(json.dumps(result, indent=1))
+    print(f"head {result['test_head_epdms']}  oracle {result['test_oracle_epdms']}  -> {out}")
+
+
+def evaluate(args) -> Dict[str, Any]:
+    from navsim_ext.evaluation.compare import paired_score_difference
+    from pie_agent.candidate_scorer import feature_layout
+    from pie_agent.pipeline_selection import stack_sets
+
+    checkpoint, sets = scored_sets(args)
     train, test = sets["train"], sets["test"]
     training_scenes = len(train["epdms"])
     variants = dict(VARIANTS)
@@ -279,23 +300,16 @@ def evaluate(args) -> Dict[str, Any]:
 
 def main(argv: List[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run")
-    parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
-    parser.add_argument("--checkpoint", default=None,
-                        help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
-    parser.add_argument("--preset", default="small")
+    work_folder_arguments(parser)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--folds", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--variants", type=lambda text: [v for v in text.split(",") if v], default=None,
                         help="comma-separated variant names to fit (the default fit always runs); default: all")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "candidate_scorer_variants.json"))
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.folds < 2:
         raise SystemExit(f"--seeds {args.seeds} / --folds {args.folds}: need at least 1 seed and 2 folds")
-    result = evaluate(args)
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(f"head {result['test_head_epdms']}  oracle {result['test_oracle_epdms']}  -> {args.out}")
+    write_result(evaluate(args), args.out)
     return 0
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import platform
 import sys
 import time
@@ -174,14 +173,11 @@ def appended(features: np.ndarray, extra: Dict[str, np.ndarray], spec) -> np.nda
 def evaluate(args) -> Dict[str, Any]:
     import torch
 
+    from bench.candidate_scorer_variants import scored_sets
     from navsim_ext.evaluation.compare import paired_score_difference
     from pie_agent.candidate_scorer import fit_scorer
-    from bench.candidate_scorer_variants import load_sets
 
-    torch.set_num_threads(args.threads)
-    checkpoint = args.checkpoint or str(Path(args.work) / "runs" / "pie_agent_small" / "run" / "checkpoints" /
-                                        "last.ckpt")
-    sets = load_sets(Path(args.work), args.label, checkpoint, args.preset)
+    checkpoint, sets = scored_sets(args)
     train, test = sets["train"], sets["test"]
     start = time.perf_counter()
     extra = privileged_sets(Path(args.work), sets, args.bev_radius)
@@ -233,22 +229,17 @@ def evaluate(args) -> Dict[str, Any]:
 
 
 def main(argv: List[str] = None) -> int:
+    from bench.candidate_scorer_variants import work_folder_arguments, write_result
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run")
-    parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
-    parser.add_argument("--checkpoint", default=None,
-                        help="default: <work>/runs/pie_agent_small/run/checkpoints/last.ckpt")
-    parser.add_argument("--preset", default="small")
+    work_folder_arguments(parser)
     parser.add_argument("--bev-radius", type=float, default=32.0, help="how far ahead PIE's BEV frame reaches (m)")
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "reranker_ceilings.json"))
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise SystemExit(f"--seeds {args.seeds}: need at least 1")
-    result = evaluate(args)
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(f"head {result['test_head_epdms']}  oracle {result['test_oracle_epdms']}  -> {args.out}")
+    write_result(evaluate(args), args.out)
     return 0
 
 

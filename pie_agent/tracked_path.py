@@ -4,7 +4,7 @@ The PDM scorer never judges a candidate's poses. It tracks them with an LQR cont
 starts from the current ego state, and judges the driven path at 10 Hz: drivable area on the box corners of every
 state, collisions, progress. A candidate whose first poses disagree with the current speed or yaw rate is driven
 wide of them (on the scored candidates of the learning bench the poses' footprints and the driven ones disagree
-about leaving the map's drivable area for 22 % of the candidates). The start state is the agent's own status, so a
+about leaving the map's drivable area for 18 % of the candidates). The start state is the agent's own status, so a
 planner can run the same simulation (:func:`navsim_ext.pdm.ego_comfort.simulate_candidates`) and read its own
 perception along the path the scorer will see. The columns of :data:`TRACKED_FEATURE_NAMES`, each roughly in
 [-3, 3]; shapes in each docstring.
