@@ -12,11 +12,11 @@ not a planner: every column here is privileged.
   human filter; the pick is the best candidate of that world, or of the mean / minimum over the three (ties: the
   head's score) - perfect perception, no prediction of the other agents beyond these hypotheses.
 - **Privileged columns in the fit** (3 seeds, the default fit of the learning bench otherwise): the sub-scores and
-  EPDMS of the cv and static worlds, or of all three (``worlds3``) (all; the object-based NC and TTC only; the map-based DAC, DDC, LK, TLC and EP only; DAC or
-  EP alone), and drivable-area compliance on the true map judged along the candidate's own poses (``raw``), along
-  the path the scorer's LQR + bicycle simulation drives (``tracked``; what :mod:`pie_agent.tracked_path` reads on
-  the predicted BEV), and along that path but only where PIE's BEV frame reaches (``tracked_in_frame``: x in
-  [0, bev_radius) ahead, the rest counted as on the road).
+  EPDMS of the cv and static worlds, or of all three (``worlds3``): all of them, the object-based NC and TTC only,
+  the map-based DAC, DDC, LK, TLC and EP only, DAC or EP alone; and drivable-area compliance on the true map
+  judged along the candidate's own poses (``raw``), along the path the scorer's LQR + bicycle simulation drives
+  (``tracked``; what :mod:`pie_agent.tracked_path` reads on the predicted BEV), and along that path but only where
+  PIE's BEV frame reaches (``tracked_in_frame``: x in [0, bev_radius) ahead, the rest counted as on the road).
 
     python bench/reranker_ceilings.py --work /work/learn16 --label t0
 
@@ -101,8 +101,8 @@ def box_corners(poses: np.ndarray) -> np.ndarray:
 
 
 def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str, np.ndarray]:
-    """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and ``dac`` (K, 3) raw / tracked /
-    tracked-in-frame compliance on the true map."""
+    """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and ``dac`` (K, 3) raw /
+    tracked / tracked-in-frame compliance on the true map."""
     import shapely
 
     from navsim_ext.common.se2 import absolute_to_relative_poses, relative_to_absolute_poses

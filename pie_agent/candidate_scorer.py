@@ -28,10 +28,10 @@ from torch import nn
 from navsim_ext.pdm.config import PDMScorerConfig
 from pie_agent.agent_clearance import agent_clearance
 from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, comfort_features
-from pie_agent.lidar_clearance import CLEARANCE_CAP, LIDAR_BLOCKED, footprint_grid, lidar_clearance
+from pie_agent.lidar_clearance import CLEARANCE_CAP, LIDAR_BLOCKED, footprint_grid, lidar_clearance, return_distance
 from pie_agent.lidar_motion import MOTION_NAMES, motion_features
-from pie_agent.model.drivable_check import (EDGE_CAP, drivable_margin, drivable_probability, off_drivable_counts,
-                                           sample_bev)
+from pie_agent.model.drivable_check import (EDGE_CAP, drivable_margin, drivable_probability, edge_distance,
+                                           off_drivable_counts, sample_bev)
 from pie_agent.tracked_path import TRACKED_FEATURE_NAMES, simulate_batch, tracked_features
 
 SUMMARY_NAMES = ("score", "score_minus_best", "off_drivable", "progress", "progress_vs_best", "speed_jump",
@@ -66,8 +66,8 @@ def feature_layout(num_features: int) -> Tuple[str, ...]:
         if num_features == len(names):
             return names
     raise ValueError(f"candidate scorer: {num_features} features, this version computes "
-                     f"{' / '.join(str(len(names)) for names in LAYOUTS)} (current LiDAR; + motion LiDAR; + ego history "
-                     "(tracked path, comfort); + both)")
+                     f"{' / '.join(str(len(names)) for names in LAYOUTS)} (current LiDAR; + motion LiDAR; + ego "
+                     "history (tracked path, comfort); + both)")
 
 
 def _layout(scorer: nn.Module) -> Tuple[str, ...]:
@@ -120,9 +120,11 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     progress = steps.norm(dim=-1).sum(dim=-1)  # path length (B, K)
     per_pose_clearance = agent_clearance(poses, pred, agent_threshold, DT)  # (B, K, P)
     clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
-    to_returns = lidar_clearance(lidar, poses, bev_radius)  # (B, K, P) metres, at most CLEARANCE_CAP
+    lidar_distance = return_distance(lidar, bev_radius)  # distance maps: computed once, read along poses and path
+    edge_map = edge_distance(pred["bev_semantic_map"], bev_radius, threshold, EDGE_CAP)
+    to_returns = lidar_clearance(lidar, poses, bev_radius, distance=lidar_distance)  # (B, K, P) m, <= CLEARANCE_CAP
     edge = drivable_margin(pred["bev_semantic_map"], footprint_grid(poses).reshape(b, -1, 2), bev_radius, threshold,
-                           EDGE_CAP).reshape(b, k, p, -1).amin(dim=-1)  # (B, K, P) metres to the predicted road edge
+                           EDGE_CAP, edge_map).reshape(b, k, p, -1).amin(dim=-1)  # (B, K, P) m to the predicted edge
     # agreement with the other modes: mean waypoint distance to the best-scoring one and to all, weighted by score
     spread = (poses[:, :, None, :, :2] - poses[:, None, :, :, :2]).norm(dim=-1).mean(dim=-1)  # (B, K, K)
     best = scores.argmax(dim=-1)
@@ -148,7 +150,8 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
                              dim=-1)
     if ego_history is not None:  # one simulation of the candidates serves both groups
         simulated = simulate_batch(poses, ego_history)
-        tracked = tracked_features(simulated, poses, pred, lidar, bev_radius, threshold, agent_threshold)
+        tracked = tracked_features(simulated, poses, pred, lidar, bev_radius, threshold, agent_threshold,
+                                   lidar_distance=lidar_distance, edge_distance=edge_map)
         comfort = comfort_features(poses, ego_history, simulated=simulated)
         features = torch.cat([features, tracked.to(features.device), comfort.to(features.device)], dim=-1)
     return features
@@ -364,8 +367,8 @@ def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> fl
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
-__all__ = ["SUMMARY_NAMES", "PROFILE_NAMES", "STATUS_NAMES", "FEATURE_NAMES", "MOTION_FEATURE_NAMES", "LAYOUTS",
-           "feature_layout", "reads_motion", "reads_comfort",
-           "SUBSCORE_NAMES", "SELECTIONS",
-           "candidate_features", "composed_epdms", "CandidateScorer", "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
+__all__ = ["SUMMARY_NAMES", "PROFILE_NAMES", "STATUS_NAMES", "FEATURE_NAMES", "MOTION_FEATURE_NAMES",
+           "EGO_HISTORY_NAMES", "LAYOUTS", "feature_layout", "reads_motion", "reads_comfort",
+           "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
+           "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
            "ScorerFit", "save_scorer", "load_scorer"]

@@ -9,6 +9,8 @@ time of each pose, and learns how far to trust it). Unlike the network's outputs
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 import torch.nn.functional as F
 
@@ -43,12 +45,13 @@ def return_distance(lidar: torch.Tensor, bev_radius: float, cap: float = CLEARAN
 
 
 def lidar_clearance(lidar: torch.Tensor, poses: torch.Tensor, bev_radius: float,
-                    cap: float = CLEARANCE_CAP) -> torch.Tensor:
+                    cap: float = CLEARANCE_CAP, distance: Optional[torch.Tensor] = None) -> torch.Tensor:
     """(B, 1, R, R) LiDAR histogram and (B, K, P, 3) rear-axle poses (ego frame) -> (B, K, P) metres from the
     ego footprint (:func:`footprint_grid`) at each pose to the nearest current return, the distance map sampled
-    bilinearly between cell centres; near 0 = a return under the car, ``cap`` for points outside the frame."""
+    bilinearly between cell centres; near 0 = a return under the car, ``cap`` for points outside the frame.
+    ``distance``: :func:`return_distance` of the same inputs when the caller has it (it is most of the cost)."""
     b, k, p = poses.shape[:3]
-    distance = return_distance(lidar, bev_radius, cap)
+    distance = return_distance(lidar, bev_radius, cap) if distance is None else distance
     points = footprint_grid(poses.float()).reshape(b, -1, 2)
     # grid_sample's grid is (column, row) in [-1, 1]: column <- y, row <- x, both centred on the ego
     grid = torch.stack([points[..., 1] / bev_radius, points[..., 0] / bev_radius], dim=-1)

@@ -146,8 +146,8 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.candidate_comfort import EGO_HISTORY_KEY
     from pie_agent.features import PIEFeatureBuilder
-    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, fit_ensemble, \
-        fit_scorer, save_scorer
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES, SUBSCORE_NAMES, choose, feature_layout, \
+        fit_ensemble, fit_scorer, save_scorer
     from pie_agent.candidate_selection import candidate_metrics, collect_candidates, collect_from_cache, \
         score_candidates, selection_report
 

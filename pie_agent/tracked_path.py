@@ -11,7 +11,7 @@ perception along the path the scorer will see. The columns of :data:`TRACKED_FEA
 """
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Mapping, Optional
 
 import numpy as np
 import torch
@@ -44,14 +44,17 @@ def simulate_batch(candidates: torch.Tensor, ego_history: torch.Tensor, interval
 
 def tracked_features(simulated: np.ndarray, candidates: torch.Tensor, pred: Mapping[str, torch.Tensor],
                      lidar: torch.Tensor, bev_radius: float, threshold: float = 0.5,
-                     agent_threshold: float = 0.5, interval: float = 0.5) -> torch.Tensor:
+                     agent_threshold: float = 0.5, interval: float = 0.5,
+                     lidar_distance: Optional[torch.Tensor] = None,
+                     edge_distance: Optional[torch.Tensor] = None) -> torch.Tensor:
     """(B, K, T + 1, 11) states of :func:`simulate_batch` and the (B, K, P, 3) candidates they track -> (B, K, 14)
     float32 :data:`TRACKED_FEATURE_NAMES`: how far the path strays from the poses (metres / 5, heading in rad), its
     footprint (centre and corners, every state after the first) on PIE's predicted drivable area (share of points
     off it, share of states with one off, margin to the predicted edge), clearance to the predicted agents and to
     the current LiDAR returns along it, its length (absolute / 40 m and against the longest of the sample), final
     lateral offset (/ 10 m) and speed (/ 10 m/s). ``pred`` and ``lidar`` as in
-    :func:`pie_agent.candidate_scorer.candidate_features`."""
+    :func:`pie_agent.candidate_scorer.candidate_features`, which passes the distance maps it computed already
+    (:func:`pie_agent.lidar_clearance.return_distance`, :func:`pie_agent.model.drivable_check.edge_distance`)."""
     b, k, p = candidates.shape[:3]
     device = candidates.device
     path = torch.as_tensor(simulated[:, :, 1:, :3], dtype=torch.float32, device=device)  # (B, K, T, 3)
@@ -67,9 +70,9 @@ def tracked_features(simulated: np.ndarray, candidates: torch.Tensor, pred: Mapp
     drivable, inside = sample_bev(drivable_probability(pred["bev_semantic_map"]), corners, bev_radius)
     off = ((drivable < threshold) & inside).reshape(b, k, steps, 5)
     edge = drivable_margin(pred["bev_semantic_map"], footprint_grid(path).reshape(b, -1, 2), bev_radius, threshold,
-                           EDGE_CAP).reshape(b, k, -1)
+                           EDGE_CAP, edge_distance).reshape(b, k, -1)
     clearance = agent_clearance(path, pred, agent_threshold, STEP_S)  # (B, K, T)
-    to_returns = lidar_clearance(lidar, path, bev_radius)  # (B, K, T)
+    to_returns = lidar_clearance(lidar, path, bev_radius, distance=lidar_distance)  # (B, K, T)
     full = torch.as_tensor(simulated[:, :, :, :2], dtype=torch.float32, device=device)
     length = (full[:, :, 1:] - full[:, :, :-1]).norm(dim=-1).sum(dim=-1)  # (B, K)
     speed = torch.as_tensor(np.hypot(simulated[:, :, -1, 3], simulated[:, :, -1, 4]), dtype=torch.float32,

@@ -8,7 +8,7 @@ the sensors. Points outside the BEV frame (behind the ego, beyond ``bev_radius``
 """
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -74,16 +74,25 @@ def capped_distance(targets: np.ndarray, spacing: Tuple[float, float], cap: floa
     return distance
 
 
-def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: float, threshold: float = 0.5,
-                    cap: float = EDGE_CAP) -> torch.Tensor:
-    """(B, C, H, W) logits and (B, M, 2) ego-frame points -> (B, M) metres from each point to the nearest pixel
-    whose drivable probability is below ``threshold`` (0 on such a pixel), at most ``cap``; ``cap`` outside the
-    BEV frame (not judged). A margin, where the off-drivable count is only a yes / no."""
+def edge_distance(bev_logits: torch.Tensor, bev_radius: float, threshold: float = 0.5,
+                  cap: float = EDGE_CAP) -> torch.Tensor:
+    """(B, C, H, W) logits -> (B, H, W) metres from each pixel to the nearest one whose drivable probability is
+    below ``threshold`` (0 on such a pixel), at most ``cap``."""
     off = (drivable_probability(bev_logits) < threshold).cpu().numpy()  # (B, H, W)
     height, width = off.shape[1:]
     spacing = (bev_radius / height, 2.0 * bev_radius / width)  # rows cover x in [0, r), columns y in (-r, r)
-    distance = capped_distance(off, spacing, cap)
-    margin, inside = sample_bev(torch.from_numpy(distance).to(points.device), points, bev_radius)
+    return torch.from_numpy(capped_distance(off, spacing, cap)).to(bev_logits.device)
+
+
+def drivable_margin(bev_logits: torch.Tensor, points: torch.Tensor, bev_radius: float, threshold: float = 0.5,
+                    cap: float = EDGE_CAP, distance: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(B, C, H, W) logits and (B, M, 2) ego-frame points -> (B, M) metres from each point to the nearest pixel
+    whose drivable probability is below ``threshold`` (0 on such a pixel), at most ``cap``; ``cap`` outside the
+    BEV frame (not judged). A margin, where the off-drivable count is only a yes / no. ``distance``: the caller's
+    :func:`edge_distance` of the same logits, threshold and cap (it is most of the cost)."""
+    if distance is None:
+        distance = edge_distance(bev_logits, bev_radius, threshold, cap)
+    margin, inside = sample_bev(distance.to(points.device), points, bev_radius)
     return torch.where(inside, margin, torch.full_like(margin, cap))
 
 
