@@ -16,6 +16,7 @@ from typing import Mapping, Optional
 import numpy as np
 import torch
 
+from navsim_ext.pdm.context import DT as STEP_S  # the simulation's step, 0.1 s
 from navsim_ext.pdm.ego_comfort import simulate_candidates
 from pie_agent.agent_clearance import agent_clearance
 from pie_agent.lidar_clearance import CLEARANCE_CAP, LIDAR_BLOCKED, footprint_grid, lidar_clearance
@@ -27,7 +28,6 @@ TRACKED_FEATURE_NAMES = ("tracked_error_max", "tracked_error_final", "tracked_he
                          "tracked_min_clearance", "tracked_overlap_steps", "tracked_lidar_min_clearance",
                          "tracked_lidar_blocked_steps", "tracked_progress", "tracked_progress_vs_best",
                          "tracked_final_lateral", "tracked_final_speed")
-STEP_S = 0.1  # the simulation's step (navsim_ext.pdm.context.DT)
 
 
 def simulate_batch(candidates: torch.Tensor, ego_history: torch.Tensor, interval: float = 0.5) -> np.ndarray:
