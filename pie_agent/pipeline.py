@@ -196,8 +196,14 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
     return out
 
 
-# --pie-config fields that change PIE's cached features (part of the feature step's key when set)
-FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input")
+# --pie-config fields that change PIE's cached features or targets (part of the feature step's key when set)
+FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input", "bev_radius", "lidar_resolution",
+                  "camera_height", "camera_width", "bev_semantic_height", "bev_semantic_width", "num_bounding_boxes")
+
+
+def feature_inputs(cfg: PipelineConfig) -> List[str]:
+    """The ``--pie-config`` items that change what PIE's feature / target builders write, in the given order."""
+    return [item for item in cfg.pie_config if item.split("=", 1)[0] in FEATURE_FIELDS]
 
 
 def agent_overrides(cfg: PipelineConfig, name: str, anchors: str) -> List[str]:
@@ -344,7 +350,7 @@ def run_core(cfg: PipelineConfig, runner: StepRunner) -> Dict[str, Any]:
             return cache_features(hydra_cfg, cfg.workers if name == "pie" else 0)
 
         settings = {"agent": agent, "preset": cfg.pie_preset if name == "pie" else None}
-        inputs = [item for item in cfg.pie_config if item.split("=", 1)[0] in FEATURE_FIELDS] if name == "pie" else []
+        inputs = feature_inputs(cfg) if name == "pie" else []
         if inputs:  # only when set: caches of runs made before keep their step keys
             settings["inputs"] = inputs
         cached = runner.run(f"features_{name}", settings, ["world"], [cfg.work / f"cache_{agent}"], features,

@@ -312,3 +312,14 @@ def test_evaluation_agents_get_the_training_overrides(tmp_path):
                       "trajectory_cls_weight": 30, "inference_start_timestep": 0}
     config = PIEConfig.from_dict(dict(values, anchor_path=None))
     assert config.ground_projection and config.ground_height == 0.25 and config.inference_start_timestep == 0
+
+
+def test_feature_changing_overrides_key_the_feature_step_and_others_do_not(tmp_path):
+    """A frame or resolution override changes what PIE's builders write: it must key the feature step (a reused
+    work folder would otherwise train on stale features); a loss weight must not."""
+    from pie_agent.pipeline import feature_inputs
+
+    cfg = PipelineConfig(out=str(tmp_path), pie_config=("trajectory_cls_weight=30", "bev_radius=64",
+                                                        "ground_projection=true", "lidar_resolution=512"))
+    assert feature_inputs(cfg) == ["bev_radius=64", "ground_projection=true", "lidar_resolution=512"]
+    assert feature_inputs(PipelineConfig(out=str(tmp_path), pie_config=("trajectory_cls_weight=30",))) == []
