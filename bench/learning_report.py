@@ -66,8 +66,9 @@ def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant
 def selection_differences(cfg, selection: Dict[str, Any]) -> None:
     """Adds ``<pick>_minus_head`` for each learned pick and the oracle (EPDMS points, 95 % paired-bootstrap interval
     over the test scenes) and the paired effect of one change on the same candidates (``learned_minus_learned_without_
-    motion`` / ``_without_ego_history`` (``_without_comfort`` in sessions 15-16), ``learned_hc_gate_minus_learned``, where the step saved both picks) to each
-    inference's candidate-selection report, from the step's saved per-candidate matrix."""
+    motion`` / ``_without_ego_history`` (``_without_comfort`` in sessions 15-16), ``learned_hc_gate_minus_learned``,
+    where the step saved both picks) to each inference's candidate-selection report, from the step's saved
+    per-candidate matrix."""
     import numpy as np
 
     from navsim_ext.evaluation.compare import paired_score_difference

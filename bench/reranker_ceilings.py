@@ -88,25 +88,14 @@ def frozen_world(cache, deceleration: Optional[float]):
     return world
 
 
-def box_corners(poses: np.ndarray) -> np.ndarray:
-    """(..., 3) rear-axle poses -> (..., 4, 2) corners of the ego box (nuPlan's Pacifica)."""
-    from navsim_ext.pdm.vehicle import PACIFICA
-
-    cos, sin = np.cos(poses[..., 2]), np.sin(poses[..., 2])
-    cx, cy = poses[..., 0] + cos * PACIFICA.rear_axle_to_center, poses[..., 1] + sin * PACIFICA.rear_axle_to_center
-    out = [np.stack([cx + cos * lon * PACIFICA.half_length - sin * lat * PACIFICA.half_width,
-                     cy + sin * lon * PACIFICA.half_length + cos * lat * PACIFICA.half_width], axis=-1)
-           for lon, lat in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
-    return np.stack(out, axis=-2)
-
-
 def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str, np.ndarray]:
     """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and ``dac`` (K, 3) raw /
     tracked / tracked-in-frame compliance on the true map."""
     import shapely
 
-    from navsim_ext.common.se2 import absolute_to_relative_poses, relative_to_absolute_poses
+    from navsim_ext.common.se2 import relative_to_absolute_poses
     from navsim_ext.pdm.context import CARPARK_AREA, DRIVABLE_AREA, INTERSECTION, ROADBLOCK
+    from navsim_ext.pdm.geometry import ego_corners
     from navsim_ext.pdm.scorer import pdm_score_batch
 
     out = {}
@@ -114,20 +103,20 @@ def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str,
         rows = pdm_score_batch(frozen_world(cache, deceleration), candidates)
         out[name] = np.array([[np.nan if row[key] is None else row[key] for key in WORLD_KEYS] for row in rows],
                              dtype=np.float64)
-    tracked = np.stack([row["simulated_states"][:, :3] for row in rows])  # (K, 41, 3) global; objects do not steer
+    tracked = np.stack([row["simulated_states"] for row in rows])  # (K, 41, 11) global; objects do not steer
     drivable = shapely.union_all([polygon for polygon, kind in zip(cache.map_polygons, cache.map_types)
                                   if kind in (ROADBLOCK, INTERSECTION, DRIVABLE_AREA, CARPARK_AREA)])
     shapely.prepare(drivable)
     raw = relative_to_absolute_poses(cache.ego_state[:3], candidates.reshape(-1, 3)).reshape(candidates.shape)
 
-    def inside(poses):
-        corners = box_corners(poses)
+    def inside(poses):  # (..., >= 3) rear-axle poses or states -> their four box corners and which lie on the map
+        corners = ego_corners(poses)[..., :4, :]
         return corners, shapely.contains_xy(drivable, corners[..., 0], corners[..., 1])
 
     _, raw_in = inside(raw)
     corners, tracked_in = inside(tracked)
-    ahead = absolute_to_relative_poses(cache.ego_state[:3], np.concatenate(
-        [corners.reshape(-1, 2), np.zeros((corners[..., 0].size, 1))], axis=1))[:, 0].reshape(tracked_in.shape)
+    x0, y0, h0 = cache.ego_state[:3]
+    ahead = np.cos(h0) * (corners[..., 0] - x0) + np.sin(h0) * (corners[..., 1] - y0)  # metres ahead of t0's axle
     in_frame = tracked_in | (ahead < 0.0) | (ahead >= bev_radius)
     k = len(candidates)
     out["dac"] = np.stack([raw_in.reshape(k, -1).all(1), tracked_in.reshape(k, -1).all(1),
