@@ -52,6 +52,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--sensor-frames", default="history", choices=("history", "all"),
                    help="write sensors of history frames only (the agents read the current frame) or of all frames")
     p.add_argument("--test-maps", default="", help="hold out these map locations as the test split instead")
+    p.add_argument("--test-pool", type=int, default=0, metavar="N",
+                   help="draw the test scenes among the world's first N (e.g. 2300): a run with more --train-scenes "
+                        "keeps the test split and training scenes of the smaller world of the same --seed")
     p.add_argument("--workers", type=int, default=2, help="processes for generation and caching")
     p.add_argument("--pie-preset", default="small")
     p.add_argument("--pie-minutes", type=float, default=60.0,
@@ -295,6 +298,7 @@ def main(argv=None) -> int:
 
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
+                         test_pool=args.test_pool,
                          workers=args.workers, pie_preset=args.pie_preset, pie_minutes=args.pie_minutes,
                          pie_batch_size=args.pie_batch_size, pie_lr=args.pie_lr, ego_epochs=args.ego_epochs,
                          pie_steps=args.pie_steps, pie_warmup_steps=args.pie_warmup_steps,

@@ -59,6 +59,9 @@ class PipelineConfig:
     seed: int = 0
     image_size: str = "320x180"
     test_maps: str = ""
+    # > 0: the test scenes are drawn among the world's first test_pool scenes (one scene per log), so a world with
+    # more training scenes keeps a smaller one's test split and training scenes (data scaling, paired test rows)
+    test_pool: int = 0
     sensor_frames: str = "history"  # sensors of history frames only: the agents read the current frame
     workers: int = 2
     pie_preset: str = "small"
@@ -102,6 +105,11 @@ class PipelineConfig:
                 raise ValueError(f"--pie-config {item!r}: expected FIELD=VALUE with FIELD a PIEConfig field")
             if name in PIPELINE_SET_FIELDS:
                 raise ValueError(f"--pie-config {item!r}: {name} is set by {PIPELINE_SET_FIELDS[name]}")
+        if self.test_pool and (self.test_maps or not self.test_scenes <= self.test_pool
+                               <= self.train_scenes + self.test_scenes):
+            raise ValueError(f"--test-pool {self.test_pool}: must lie in [--test-scenes, --train-scenes + "
+                             f"--test-scenes] = [{self.test_scenes}, {self.train_scenes + self.test_scenes}] and "
+                             "not be combined with --test-maps")
         if self.sensor_frames not in ("all", "history"):
             raise ValueError(f"--sensor-frames must be 'all' or 'history', got {self.sensor_frames!r}")
 
@@ -119,9 +127,12 @@ class PipelineConfig:
         return Path(self.out).resolve() / "runs"
 
     def world_settings(self) -> Dict[str, Any]:
-        # "split": exact test-log counts (worlds written with the older hash-fraction split are regenerated)
+        # "split": exact test-log counts (worlds written with the older hash-fraction split are regenerated);
+        # test_pool only when set, so the worlds written before it existed keep their step key
+        pool = {"test_pool": self.test_pool} if self.test_pool else {}
         return {"split": "exact_count", **{k: getattr(self, k) for k in ("train_scenes", "test_scenes", "seed",
-                                                                          "image_size", "test_maps", "sensor_frames")}}
+                                                                          "image_size", "test_maps", "sensor_frames")},
+                **pool}
 
 
 def split_filter(root: Path, name: str) -> Dict[str, Any]:
@@ -142,7 +153,8 @@ def generate_world(cfg: PipelineConfig) -> Dict[str, Any]:
                              image_size=parse_image_size(cfg.image_size), test_fraction=cfg.test_scenes / total,
                              test_logs=None if cfg.test_maps else cfg.test_scenes,
                              test_maps=tuple(m for m in cfg.test_maps.split(",") if m),
-                             sensor_frames=cfg.sensor_frames), workers=cfg.workers, progress=True)
+                             test_pool=cfg.test_pool or None, sensor_frames=cfg.sensor_frames),
+             workers=cfg.workers, progress=True)
     world = json.loads((cfg.root / "metadata" / "summary.json").read_text())
     return {"scenes": world.get("num_scenes"), "logs": world.get("num_logs"),
             "split_counts": world.get("counts", {}).get("split")}

@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-fraction", type=float, default=0.2, help="share of logs in the test split (by log-name hash)")
     p.add_argument("--test-logs", type=int, default=None,
                    help="exactly this many test logs (the smallest log-name hashes) instead of --test-fraction")
+    p.add_argument("--test-pool", type=int, default=None, metavar="N",
+                   help="with --test-logs: draw the test logs among the first N logs, so a bigger world of the same "
+                        "seed keeps a smaller one's test split and only adds training logs")
     p.add_argument("--test-maps", default="", help="comma-separated map locations held out as the test split instead")
     p.add_argument("--workers", type=int, default=1, help="worker processes (output does not depend on it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -61,12 +64,15 @@ def config_from_args(args: argparse.Namespace) -> GeneratorConfig:
         size = parse_image_size(args.image_size)
     except ValueError as err:
         raise SystemExit(f"--image-size: {err}") from None
+    if args.test_logs is not None and args.test_pool is not None and not args.test_logs <= args.test_pool <= \
+            -(-args.scenes // args.scenes_per_log):
+        raise SystemExit(f"--test-pool must be in [--test-logs, the number of logs], got {args.test_pool}")
     cfg = GeneratorConfig(
         out_dir=args.out, num_scenes=args.scenes, seed=args.seed, image_size=size, split_name=args.split_name,
         scenes_per_log=args.scenes_per_log, cameras=not args.no_cameras, lidar=not args.no_lidar,
         lidar_pattern=LidarPattern(rings=rings, azimuths=azimuths), map_names=maps,
         test_fraction=args.test_fraction, test_logs=args.test_logs, test_maps=tuple(m for m in args.test_maps.split(",") if m),
-        sensor_frames=args.sensor_frames)
+        sensor_frames=args.sensor_frames, test_pool=args.test_pool)
     if cfg.test_logs is not None and not 0 <= cfg.test_logs <= cfg.num_logs:  # fail before hours of generation
         raise SystemExit(f"--test-logs must be in [0, {cfg.num_logs}] (the number of logs), got {cfg.test_logs}")
     return cfg

@@ -61,6 +61,9 @@ class GeneratorConfig:
     map_names: Tuple[str, ...] = MAP_NAMES
     test_fraction: float = 0.2
     test_logs: Optional[int] = None  # exactly this many test logs (smallest split hash) instead of test_fraction
+    # with test_logs: draw them among the first test_pool logs only, so a bigger world of the same seed keeps a
+    # smaller one's test split and its training logs, and only adds training logs (a data-scaling probe)
+    test_pool: Optional[int] = None
     test_maps: Tuple[str, ...] = ()
     sensor_frames: str = "all"  # "history": only frames that are a history frame of some scene window
     # whether each log's lead vehicle brakes after the current frame (scenario.LEAD_BRAKING): "flipped" writes the
@@ -70,6 +73,10 @@ class GeneratorConfig:
     def __post_init__(self):
         if self.lead_braking not in LEAD_BRAKING:
             raise ValueError(f"GeneratorConfig.lead_braking: {self.lead_braking!r}, expected one of {LEAD_BRAKING}")
+        if self.test_pool is not None and (self.test_logs is None or self.test_maps
+                                           or not self.test_logs <= self.test_pool <= self.num_logs):
+            raise ValueError(f"GeneratorConfig.test_pool={self.test_pool}: needs test_logs ({self.test_logs}) <= "
+                             f"test_pool <= the number of logs ({self.num_logs}) and no test_maps")
 
     @property
     def num_logs(self) -> int:
@@ -179,7 +186,7 @@ def generate_log(cfg: GeneratorConfig, log_index: int, map_root: Optional[str] =
         cur = idx[NUM_HISTORY_FRAMES - 1]
         flags = scene_flags(plan, result, [steps[i] for i in idx], NUM_HISTORY_FRAMES - 1)
         cmd = ["left", "straight", "right", "unknown"][int(np.argmax(frames[cur]["driving_command"]))]
-        rows.append({"token": tokens[cur], "log_name": log_name, "map_location": map_name,
+        rows.append({"token": tokens[cur], "log_name": log_name, "log_index": log_index, "map_location": map_name,
                      "site": plan.info["site"], "route_turn": plan.info.get("route_turn", ""),
                      "junction_mode": plan.info.get("junction_mode", ""),
                      "ego_maneuver": plan.info.get("ego_maneuver", ""), "driving_command": cmd,

@@ -30,15 +30,21 @@ def assign_split(cfg, row: dict) -> str:
 
 def assign_splits(cfg, rows: List[dict]) -> None:
     """Set ``row["split"]``. With ``cfg.test_logs`` = n (and no ``test_maps``) exactly the n logs of smallest
-    split hash are "test" - a fixed count, still independent of generation order; else :func:`assign_split`."""
-    n = cfg.test_logs
+    split hash are "test" - a fixed count, still independent of generation order; with ``cfg.test_pool`` = m as
+    well, the n of smallest hash among the logs of index < m (rows need ``log_index``), so a bigger world of the
+    same seed keeps a smaller one's splits; else :func:`assign_split`."""
+    n, pool = cfg.test_logs, getattr(cfg, "test_pool", None)
     if n is None or cfg.test_maps:
         for row in rows:
             row["split"] = assign_split(cfg, row)
         return
-    logs = sorted({r["log_name"] for r in rows}, key=lambda name: (_split_rank(name), name))
+    if pool is not None and any("log_index" not in r for r in rows):
+        raise ValueError(f"test_pool={pool}: the scene rows carry no log_index")
+    eligible = {r["log_name"] for r in rows if pool is None or int(r["log_index"]) < pool}
+    logs = sorted(eligible, key=lambda name: (_split_rank(name), name))
     if not 0 <= n <= len(logs):
-        raise ValueError(f"test_logs={n}: the world has {len(logs)} logs")
+        within = f" among the first {pool}" if pool is not None else ""
+        raise ValueError(f"test_logs={n}: the world has {len(logs)} logs{within}")
     test = set(logs[:n])
     for row in rows:
         row["split"] = "test" if row["log_name"] in test else "train"
