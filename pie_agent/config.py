@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 _RESNETS = ("resnet18", "resnet34")
 
@@ -118,6 +118,9 @@ class PIEConfig:
     agent_class_weight: float = 10.0
     agent_box_weight: float = 1.0
     bev_semantic_weight: float = 14.0
+    # per-class weights of the BEV cross-entropy (num_bev_classes values, pie_agent.bev_semantic.BEV_CLASS_NAMES
+    # order); None = unweighted (Transfuser's). Vehicles cover a few pixels and the unweighted head never paints them
+    bev_class_weights: Optional[Tuple[float, ...]] = None
     num_bev_classes: int = 7
     bev_semantic_height: int = 128
     bev_semantic_width: int = 256
@@ -184,6 +187,14 @@ class PIEConfig:
             bad("inference_start_timestep", "timesteps must lie inside the schedule")
         if self.anchor_path is not None and not isinstance(self.anchor_path, str):
             bad("anchor_path", "must be a path string or None")
+        if self.bev_class_weights is not None:
+            try:
+                weights = tuple(float(w) for w in self.bev_class_weights)
+            except (TypeError, ValueError):
+                bad("bev_class_weights", f"must be {self.num_bev_classes} numbers or None")
+            if len(weights) != self.num_bev_classes or not all(0.0 < w < float("inf") for w in weights):
+                bad("bev_class_weights", f"must be {self.num_bev_classes} positive finite numbers (one per BEV class)")
+            self.bev_class_weights = weights  # a YAML / Hydra list becomes a tuple
 
     # --------------------------------------------------------- derived flags
     @property
@@ -256,7 +267,8 @@ class PIEConfig:
 
     # ----------------------------------------------------------- (de)serialise
     def to_dict(self) -> Dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Plain values (tuples as lists), so YAML, Hydra and checkpoints hold it as written."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
     @classmethod
     def from_dict(cls, values: Dict[str, Any], source: str = "<dict>") -> "PIEConfig":

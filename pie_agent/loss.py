@@ -145,7 +145,12 @@ def pie_loss(targets: Dict[str, Tensor], predictions: Dict[str, Tensor], config:
     if bev_target.shape != (bev_logits.shape[0],) + tuple(bev_logits.shape[2:]):
         raise ValueError(f"pie_loss: bev_semantic_map target {tuple(bev_target.shape)} does not match the "
                          f"prediction frame {tuple(bev_logits.shape)} (config.bev_semantic_height/width)")
-    parts["bev_semantic_loss"] = config.bev_semantic_weight * F.cross_entropy(bev_logits, bev_target.long())
+    if config.bev_class_weights is None:
+        bev = F.cross_entropy(bev_logits, bev_target.long())
+    else:  # float32 on both sides, whatever precision the logits come in
+        weights = torch.as_tensor(config.bev_class_weights, dtype=torch.float32, device=bev_logits.device)
+        bev = F.cross_entropy(bev_logits.float(), bev_target.long(), weight=weights)
+    parts["bev_semantic_loss"] = config.bev_semantic_weight * bev
 
     if "action_logits" in predictions:
         if "action_label" in targets:

@@ -75,6 +75,36 @@ def test_total_is_sum_of_parts_and_weights_apply():
         pie_loss(dict(targets, bev_semantic_map=targets["bev_semantic_map"][:, :4]), prediction, config, features)
 
 
+def test_bev_class_weights_weight_the_cross_entropy(tmp_path):
+    config = PIEConfig.tiny()
+    torch.manual_seed(0)
+    model = PIEModel(config).train()
+    features, targets = synthetic_batch(config, 2)
+    prediction = model(features)
+    plain = pie_loss(targets, prediction, config, features)["bev_semantic_loss"]
+    ones = pie_loss(targets, prediction, PIEConfig.tiny(bev_class_weights=[1.0] * 7), features)["bev_semantic_loss"]
+    assert ones.item() == pytest.approx(plain.item(), rel=1e-5)
+    weights = [1.0, 1.0, 1.0, 2.0, 1.0, 5.0, 5.0]
+    weighted = pie_loss(targets, prediction, PIEConfig.tiny(bev_class_weights=weights), features)["bev_semantic_loss"]
+    logits, target = prediction["bev_semantic_map"].float(), targets["bev_semantic_map"].long()
+    per_pixel = -torch.log_softmax(logits, dim=1).gather(1, target[:, None])[:, 0]  # (B, H, W)
+    w = torch.tensor(weights)[target]
+    expected = config.bev_semantic_weight * (w * per_pixel).sum() / w.sum()  # torch's weighted mean
+    assert weighted.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert target.unique().numel() > 1  # the striped target has several classes, so the weights matter
+    # a YAML / Hydra list is held as a tuple and written back as a list
+    config = PIEConfig.tiny(bev_class_weights=weights)
+    assert config.bev_class_weights == tuple(weights) and config.to_dict()["bev_class_weights"] == weights
+    config.to_yaml(str(tmp_path / "c.yaml"))
+    assert PIEConfig.from_yaml(str(tmp_path / "c.yaml")).bev_class_weights == tuple(weights)
+    from omegaconf import OmegaConf  # what a Hydra override (+agent.config.bev_class_weights=[...]) hands the agent
+    hydra_list = OmegaConf.create({"w": [1, 1, 1, 2, 1, 5, 5]}).w
+    assert PIEConfig.from_dict({"preset": "tiny", "bev_class_weights": hydra_list}).bev_class_weights == tuple(weights)
+    for bad in ([1.0] * 6, [1.0] * 6 + [0.0], [1.0] * 6 + [float("nan")], "heavy", 3.0):
+        with pytest.raises(ValueError, match="bev_class_weights"):
+            PIEConfig.tiny(bev_class_weights=bad)
+
+
 # The tiny preset shrunk further (32x128 camera, 32x32 LiDAR) so a hundred optimiser steps stay cheap.
 MICRO = dict(camera_height=32, camera_width=128, lidar_resolution=32, img_vert_anchors=1, img_horz_anchors=4,
              lidar_vert_anchors=1, lidar_horz_anchors=1, bev_semantic_height=8, bev_semantic_width=16)
