@@ -6,7 +6,8 @@ Per inference (by default the paper's t = 8 and each ``--inference-starts`` valu
 ``scorer_scenes`` training scenes from the feature cache -> a v2 metric cache of those scenes (built once) -> every
 candidate scored -> the
 re-ranker fitted on them, once on EPDMS alone (``learned``), once also on the sub-scores, ranking by the two
-added (``learned_subscores``), and as an ensemble of :data:`ENSEMBLE_MEMBERS` seeds (``learned_ensemble``) -> the
+added (``learned_subscores``), and as an ensemble of :data:`ENSEMBLE_MEMBERS` seeds (``learned_ensemble``; its
+members alone: ``learned_fit_seeds``, :func:`fit_seed_report`) -> the
 test candidates (scene loader) scored the same way -> one report with the head's pick, the rules of
 :mod:`pie_agent.candidate_selection`, the learned picks and the oracle. With ``motion_lidar_frames_back`` the
 agents read an earlier LiDAR frame (:mod:`pie_agent.lidar_motion`), the training scenes come through a scene
@@ -34,6 +35,22 @@ from pie_agent.pipeline import PipelineConfig, TRAINED, scoring_pool, split_filt
 
 SCORER_WORLD_SEED_OFFSET = 1  # the scorer world's generator seed is the main world's + 1: other logs, same maps
 ENSEMBLE_MEMBERS = 3  # seeds of the ``learned_ensemble`` pick (session 11: +0.8 test / +1.0 CV over one fit)
+
+
+def fit_seed_report(ensemble, features: np.ndarray, epdms: np.ndarray, first_seed: int) -> Dict[str, Any]:
+    """A :class:`pie_agent.candidate_scorer.ScorerEnsemble`'s members picking alone: (N, K, F) test features and
+    (N, K) EPDMS in [0, 1] -> each member's mean EPDMS (percent; member i was fitted with seed ``first_seed + i``,
+    member 0 is the step's single ``learned`` fit), their mean and range - the fit-seed noise of the ``learned`` row,
+    at no extra fitting (sessions 17-18: ~2 points between seeds on the same candidates)."""
+    from pie_agent.candidate_scorer import choose
+
+    epdms = np.asarray(epdms, dtype=np.float64)
+    if epdms.ndim != 2 or features.shape[:2] != epdms.shape:
+        raise ValueError(f"fit_seed_report: features {features.shape} and epdms {epdms.shape} must share (N, K)")
+    rows = np.arange(len(epdms))
+    scores = [100 * float(epdms[rows, choose(member, features)].mean()) for member in ensemble.members]
+    return {"seeds": [first_seed + i for i in range(len(scores))], "epdms": [round(v, 2) for v in scores],
+            "mean": round(float(np.mean(scores)), 2), "range": round(max(scores) - min(scores), 2)}
 
 
 def scorer_world_root(cfg: PipelineConfig) -> Path:
@@ -232,6 +249,7 @@ def candidate_selection_step(cfg: PipelineConfig, agents: Dict[str, Any], scorer
                 "path_subscores": heads_path, "candidates_from": "scenes" if scene_pass else "feature cache",
                 **({"training_split": _set_summary({"epdms": epdms, "scores": found.scores}),
                     "scorer_world": _set_summary(world_set)} if world_set is not None else {})}}
+        report[label]["learned_fit_seeds"] = fit_seed_report(ensemble.scorer, test.features, test_epdms, cfg.seed)
         np.savez(test_work / "matrix.npz", test_epdms=test_epdms, **picks, scores=test.scores, off=test.off_drivable,
                  tokens=np.asarray(test.tokens))
     return report

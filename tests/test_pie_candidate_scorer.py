@@ -235,3 +235,22 @@ def test_pie_model_reranks_with_an_ensemble_file(tmp_path):
     expected = ensemble.eval()(candidate_features(pred, features["status_feature"], features["lidar_feature"],
                                                   model.config.bev_radius)).argmax(dim=-1)
     assert torch.equal(pred["trajectory_mode"], expected)
+
+
+def test_fit_seed_report_scores_each_member_alone():
+    from pie_agent.candidate_scorer import CandidateScorer, ScorerEnsemble
+    from pie_agent.pipeline_selection import fit_seed_report
+
+    torch.manual_seed(0)
+    members = [CandidateScorer(4, hidden=8) for _ in range(3)]
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(50, 6, 4)).astype(np.float32)
+    epdms = rng.uniform(size=(50, 6))
+    report = fit_seed_report(ScorerEnsemble(members), features, epdms, first_seed=7)
+    by_hand = [100 * epdms[np.arange(50), choose(m, features)].mean() for m in members]
+    assert report["seeds"] == [7, 8, 9]
+    assert report["epdms"] == [round(v, 2) for v in by_hand]
+    assert report["mean"] == pytest.approx(np.mean(by_hand), abs=0.01)
+    assert report["range"] == pytest.approx(max(by_hand) - min(by_hand), abs=0.01) and report["range"] > 0
+    with pytest.raises(ValueError, match="share"):
+        fit_seed_report(ScorerEnsemble(members), features[:, :5], epdms, first_seed=0)
