@@ -42,14 +42,13 @@ def fit_seed_report(ensemble, features: np.ndarray, epdms: np.ndarray, first_see
     (N, K) EPDMS in [0, 1] -> each member's mean EPDMS (percent; member i was fitted with seed ``first_seed + i``,
     member 0 is the step's single ``learned`` fit), their mean and range - the fit-seed noise of the ``learned`` row,
     at no extra fitting (sessions 17-18: ~2 points between seeds on the same candidates)."""
-    from pie_agent.candidate_scorer import choose
+    from pie_agent.candidate_scorer import pick_epdms
 
     epdms = np.asarray(epdms, dtype=np.float64)
     if epdms.ndim != 2 or features.shape[:2] != epdms.shape:
         raise ValueError(f"fit_seed_report: features {features.shape} and epdms {epdms.shape} must share (N, K)")
-    rows = np.arange(len(epdms))
-    scores = [100 * float(epdms[rows, choose(member, features)].mean()) for member in ensemble.members]
-    return {"seeds": [first_seed + i for i in range(len(scores))], "epdms": [round(v, 2) for v in scores],
+    scores = [pick_epdms(member, features, epdms) for member in ensemble.members]
+    return {"seeds": [first_seed + i for i in range(len(scores))], "epdms": scores,
             "mean": round(float(np.mean(scores)), 2), "range": round(max(scores) - min(scores), 2)}
 
 

@@ -64,15 +64,19 @@ def config_from_args(args: argparse.Namespace) -> GeneratorConfig:
         size = parse_image_size(args.image_size)
     except ValueError as err:
         raise SystemExit(f"--image-size: {err}") from None
-    if args.test_logs is not None and args.test_pool is not None and not args.test_logs <= args.test_pool <= \
-            -(-args.scenes // args.scenes_per_log):
-        raise SystemExit(f"--test-pool must be in [--test-logs, the number of logs], got {args.test_pool}")
-    cfg = GeneratorConfig(
-        out_dir=args.out, num_scenes=args.scenes, seed=args.seed, image_size=size, split_name=args.split_name,
-        scenes_per_log=args.scenes_per_log, cameras=not args.no_cameras, lidar=not args.no_lidar,
-        lidar_pattern=LidarPattern(rings=rings, azimuths=azimuths), map_names=maps,
-        test_fraction=args.test_fraction, test_logs=args.test_logs, test_maps=tuple(m for m in args.test_maps.split(",") if m),
-        sensor_frames=args.sensor_frames, test_pool=args.test_pool)
+    try:  # GeneratorConfig checks the pool against test_logs and the number of logs
+        cfg = GeneratorConfig(
+            out_dir=args.out, num_scenes=args.scenes, seed=args.seed, image_size=size, split_name=args.split_name,
+            scenes_per_log=args.scenes_per_log, cameras=not args.no_cameras, lidar=not args.no_lidar,
+            lidar_pattern=LidarPattern(rings=rings, azimuths=azimuths), map_names=maps,
+            test_fraction=args.test_fraction, test_logs=args.test_logs,
+            test_maps=tuple(m for m in args.test_maps.split(",") if m), sensor_frames=args.sensor_frames,
+            test_pool=args.test_pool)
+    except ValueError as err:
+        if args.test_pool is None:
+            raise
+        raise SystemExit(f"--test-pool must be in [--test-logs, the number of logs], got {args.test_pool} ({err})") \
+            from None
     if cfg.test_logs is not None and not 0 <= cfg.test_logs <= cfg.num_logs:  # fail before hours of generation
         raise SystemExit(f"--test-logs must be in [0, {cfg.num_logs}] (the number of logs), got {cfg.test_logs}")
     return cfg
