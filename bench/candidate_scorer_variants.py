@@ -43,7 +43,14 @@ VARIANTS: Dict[str, Dict[str, Any]] = {  # name -> fit_scorer keyword arguments;
     # the 56 per-pose columns out (the summaries keep their extremes): fewer inputs, less to overfit on 1,000 scenes
     "listwise_t0.5_no_profiles": {"without": PROFILE_NAMES},
     "listwise_t0.5": {},
+    "listwise_t0.1": {"temperature": 0.1},  # sharper targets: EP differences among safe candidates weigh more
+    "listwise_t0.25": {"temperature": 0.25},
     "listwise_t1": {"temperature": 1.0},
+    # which epoch a fit keeps: the best held-out pick over 100 scenes is a noisy count; the held-out loss is smooth,
+    # "last" trains on every scene for a fixed number of epochs
+    "listwise_t0.5_select_loss": {"epoch_selection": "loss"},
+    "listwise_t0.5_select_last": {"epoch_selection": "last"},
+    "listwise_t0.5_select_last_e100": {"epoch_selection": "last", "epochs": 100},
     "listwise_t2": {"temperature": 2.0},
     "listwise_t0.5_h128": {"hidden": 128},
     "listwise_t0.5_ensemble3": {"members": 3},  # three seeds ranking together (fit_ensemble)
@@ -226,7 +233,7 @@ def write_result(result: Dict[str, Any], out: str) -> None:
 
 def evaluate(args) -> Dict[str, Any]:
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import feature_layout
+    from pie_agent.candidate_scorer import cross_validated_pick_epdms, feature_layout
     from pie_agent.pipeline_selection import stack_sets
 
     checkpoint, sets = scored_sets(args)
@@ -252,7 +259,6 @@ def evaluate(args) -> Dict[str, Any]:
     tokens = [str(t) for t in test["tokens"]]
     rows_test, width = np.arange(len(tokens)), test["features"].shape[-1]
     head = test["epdms"][rows_test, test["scores"].argmax(axis=1)]
-    folds = np.array_split(np.random.default_rng(0).permutation(len(train["epdms"])), args.folds)
     results: Dict[str, Any] = {}
     first_picks: Dict[str, np.ndarray] = {}
     for name, options in variants.items():
@@ -265,12 +271,9 @@ def evaluate(args) -> Dict[str, Any]:
             test_scores.append(100 * float(picked.mean()))
             if seed == 0:
                 first_picks[name] = picked
-            held = []
-            for fold in folds:
-                rest = np.setdiff1d(np.arange(len(train["epdms"])), fold)
-                chosen = pick(fit(train, rest, options, seed), train["features"][fold], columns(options, width), gate)
-                held.append(train["epdms"][fold, chosen])
-            cv_scores.append(100 * float(np.concatenate(held).mean()))
+            cv_scores.append(cross_validated_pick_epdms(
+                train["epdms"], lambda rest, fold: pick(fit(train, rest, options, seed), train["features"][fold],
+                                                        columns(options, width), gate), folds=args.folds, seed=0))
         results[name] = {"options": options, "test_epdms_mean": round(float(np.mean(test_scores)), 2),
                          "test_epdms_per_seed": [round(v, 2) for v in test_scores],
                          "train_cv_epdms_mean": round(float(np.mean(cv_scores)), 2),

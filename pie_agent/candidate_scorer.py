@@ -18,7 +18,7 @@ each docstring.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional, Sequence, Tuple
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -55,6 +55,7 @@ SUBSCORE_NAMES = ("no_at_fault_collisions", "drivable_area_compliance", "driving
                   "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
                   "history_comfort")
 SELECTIONS = ("listwise", "subscores", "sum")
+EPOCH_SELECTIONS = ("pick", "loss", "last")  # fit_scorer: which epoch's weights a fit returns
 DT = 0.5  # seconds between the candidates' poses (NAVSIM: 8 poses over 4 s)
 
 
@@ -243,12 +244,17 @@ def subscore_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
 def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: float = 3e-3,
                temperature: float = 0.5, weight_decay: float = 1e-4, seed: int = 0,
                val_fraction: float = 0.1, subscores: Optional[np.ndarray] = None, subscore_weight: float = 1.0,
-               selection: str = "listwise", hidden: int = 64) -> ScorerFit:
+               selection: str = "listwise", hidden: int = 64, epoch_selection: str = "pick") -> ScorerFit:
     """Train a :class:`CandidateScorer` full-batch on (N, K, F) features and (N, K) EPDMS in [0, 1]; with
     ``subscores`` (N, K, len(SUBSCORE_NAMES)) also its sub-score heads (:func:`subscore_loss` times
-    ``subscore_weight`` added to the listwise loss), ranking by ``selection``. The last ``val_fraction`` of the
-    scenes is held out: ``history`` holds per-epoch train loss and the EPDMS (percent) of the scorer's pick on the
-    held-out scenes; the returned scorer is the one of the best held-out epoch."""
+    ``subscore_weight`` added to the listwise loss), ranking by ``selection``. ``epoch_selection`` (one of
+    :data:`EPOCH_SELECTIONS`) says which epoch's weights are returned: ``pick`` / ``loss`` hold out the last
+    ``val_fraction`` of the scenes and keep the epoch of the best held-out pick EPDMS / the lowest held-out
+    listwise loss (smoother than a pick count over a hundred scenes); ``last`` fits on every scene and keeps the
+    last epoch. ``history`` holds per-epoch train loss and, with a held-out part, the EPDMS (percent) of the
+    scorer's pick and the listwise loss on it."""
+    if epoch_selection not in EPOCH_SELECTIONS:
+        raise ValueError(f"fit_scorer: epoch_selection {epoch_selection!r}: one of {EPOCH_SELECTIONS}")
     features, epdms = np.asarray(features, dtype=np.float32), np.asarray(epdms, dtype=np.float32)
     if features.ndim != 3 or epdms.shape != features.shape[:2] or not len(epdms):
         raise ValueError(f"fit_scorer: features {features.shape} must be (N, K, F) with epdms (N, K), N > 0")
@@ -260,13 +266,14 @@ def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: f
             raise ValueError(f"fit_scorer: subscores {subscores.shape} must be (N, K, {len(SUBSCORE_NAMES)}) "
                              f"with epdms {epdms.shape}")
     torch.manual_seed(seed)
-    n_val = max(1, int(round(val_fraction * len(epdms)))) if len(epdms) > 1 else 0
+    held_out = epoch_selection != "last" and len(epdms) > 1
+    n_val = max(1, int(round(val_fraction * len(epdms)))) if held_out else 0
     n_train = len(epdms) - n_val
     x, y = torch.from_numpy(features), torch.from_numpy(epdms)
     sub = None if subscores is None else torch.from_numpy(subscores)[:n_train]
     scorer = CandidateScorer(features.shape[-1], hidden, 0 if subscores is None else len(SUBSCORE_NAMES), selection)
     optimizer = torch.optim.AdamW(scorer.parameters(), lr=lr, weight_decay=weight_decay)
-    history: Dict[str, list] = {"train_loss": [], "val_pick_epdms": []}
+    history: Dict[str, list] = {"train_loss": [], "val_pick_epdms": [], "val_loss": []}
     best: Optional[Tuple[float, dict]] = None
     for _ in range(epochs):
         scorer.train()
@@ -280,9 +287,13 @@ def fit_scorer(features: np.ndarray, epdms: np.ndarray, epochs: int = 300, lr: f
         history["train_loss"].append(round(float(loss.detach()), 5))
         if n_val:
             value = pick_epdms(scorer, features[n_train:], epdms[n_train:])
+            with torch.no_grad():
+                val_loss = float(listwise_loss(scorer.eval().outputs(x[n_train:])[0], y[n_train:], temperature))
             history["val_pick_epdms"].append(value)
-            if best is None or value >= best[0]:  # ties: the later, longer-trained epoch
-                best = (value, {k: v.clone() for k, v in scorer.state_dict().items()})
+            history["val_loss"].append(round(val_loss, 5))
+            merit = value if epoch_selection == "pick" else -val_loss
+            if best is None or merit >= best[0]:  # ties: the later, longer-trained epoch
+                best = (merit, {k: v.clone() for k, v in scorer.state_dict().items()})
     if best is not None:
         scorer.load_state_dict(best[1])
     return ScorerFit(scorer.eval(), history)
@@ -367,8 +378,24 @@ def pick_epdms(scorer: nn.Module, features: np.ndarray, epdms: np.ndarray) -> fl
     return round(100.0 * float(np.asarray(epdms)[np.arange(len(chosen)), chosen].mean()), 2)
 
 
+def cross_validated_pick_epdms(epdms: np.ndarray, fit_and_choose: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                               folds: int = 5, seed: int = 0) -> float:
+    """K-fold estimate of how a fit picks on scenes it has not seen: (N, K) EPDMS; ``fit_and_choose(fit_rows,
+    held_rows)`` fits on the scenes ``fit_rows`` and returns the candidate it picks in each of ``held_rows``. Every
+    scene is scored once, by the fit that left it out; mean EPDMS in percent. The folds are a permutation of the
+    scenes by ``seed`` split in ``folds`` parts (at least 2, at most N)."""
+    n = len(epdms)
+    if not 2 <= folds <= n:
+        raise ValueError(f"cross_validated_pick_epdms: {folds} folds for {n} scenes: need 2 <= folds <= scenes")
+    held = []
+    for fold in np.array_split(np.random.default_rng(seed).permutation(n), folds):
+        chosen = np.asarray(fit_and_choose(np.setdiff1d(np.arange(n), fold), fold))
+        held.append(np.asarray(epdms)[fold, chosen])
+    return round(100.0 * float(np.concatenate(held).mean()), 2)
+
+
 __all__ = ["SUMMARY_NAMES", "PROFILE_NAMES", "STATUS_NAMES", "FEATURE_NAMES", "MOTION_FEATURE_NAMES",
            "EGO_HISTORY_NAMES", "LAYOUTS", "feature_layout", "reads_motion", "reads_comfort",
-           "SUBSCORE_NAMES", "SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
-           "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms",
+           "SUBSCORE_NAMES", "SELECTIONS", "EPOCH_SELECTIONS", "candidate_features", "composed_epdms", "CandidateScorer",
+           "ScorerEnsemble", "listwise_loss", "subscore_loss", "fit_scorer", "fit_ensemble", "choose", "pick_epdms", "cross_validated_pick_epdms",
            "ScorerFit", "save_scorer", "load_scorer"]

@@ -7,8 +7,8 @@ import torch
 
 from pie_agent.bev_semantic import ROAD
 from pie_agent.agent_clearance import EGO_RADIUS
-from pie_agent.candidate_scorer import (FEATURE_NAMES, candidate_features, choose, fit_scorer,
-                                        listwise_loss)
+from pie_agent.candidate_scorer import (FEATURE_NAMES, candidate_features, choose, cross_validated_pick_epdms,
+                                        fit_scorer, listwise_loss)
 
 
 def _prediction(agent_xy=(30.0, 0.0), agent_logit=5.0, agent_velocity=(0.0, 0.0)):
@@ -99,6 +99,48 @@ def test_fit_scorer_learns_a_rule_hidden_in_one_feature():
         fit_scorer(features[..., 0], epdms)
     with pytest.raises(ValueError, match="NaN"):
         fit_scorer(np.full_like(features, np.nan), epdms)
+
+
+def test_epoch_selection_keeps_the_epoch_it_names():
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(200, 6, 3)).astype(np.float32)
+    epdms = (features[..., 1] > 0.5).astype(np.float32)
+    by_loss = fit_scorer(features, epdms, epochs=60, seed=0, epoch_selection="loss")
+    history = by_loss.history
+    assert len(history["val_loss"]) == len(history["val_pick_epdms"]) == 60
+    best = int(np.argmin(history["val_loss"]))
+    # the returned weights are those of the lowest held-out loss: recomputing it on the held-out tenth gives it back
+    held_x, held_y = torch.from_numpy(features[180:]), torch.from_numpy(epdms[180:])
+    with torch.no_grad():
+        again = float(listwise_loss(by_loss.scorer.outputs(held_x)[0], held_y, 0.5))
+    assert again == pytest.approx(history["val_loss"][best], abs=1e-4)
+    # "last" holds nothing out and returns the final epoch: the same as a fit of that many epochs on every scene
+    last = fit_scorer(features, epdms, epochs=60, seed=0, epoch_selection="last")
+    assert last.history["val_loss"] == [] and len(last.history["train_loss"]) == 60
+    x = torch.from_numpy(features)
+    with torch.no_grad():
+        full = float(listwise_loss(last.scorer.outputs(x)[0], torch.from_numpy(epdms), 0.5))
+    assert full < last.history["train_loss"][0]
+    with pytest.raises(ValueError, match="epoch_selection"):
+        fit_scorer(features, epdms, epoch_selection="best")
+
+
+def test_cross_validation_scores_each_scene_once_by_a_fit_that_left_it_out():
+    rng = np.random.default_rng(2)
+    epdms = rng.uniform(size=(23, 4))
+    seen = []
+
+    def fit_and_choose(fit_rows, held_rows):
+        assert not set(fit_rows) & set(held_rows) and len(fit_rows) + len(held_rows) == 23
+        seen.extend(held_rows.tolist())
+        return held_rows % 4  # a "pick" that depends on the scene only, to check the bookkeeping
+
+    value = cross_validated_pick_epdms(epdms, fit_and_choose, folds=5, seed=3)
+    assert sorted(seen) == list(range(23))
+    assert value == pytest.approx(100 * epdms[np.arange(23), np.arange(23) % 4].mean(), abs=0.005)
+    for folds in (1, 24):
+        with pytest.raises(ValueError, match="folds"):
+            cross_validated_pick_epdms(epdms, fit_and_choose, folds=folds)
 
 
 def test_composed_epdms_follows_the_v2_formula():

@@ -49,6 +49,9 @@ def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["scenes"] >= 2 and 0.0 <= summary["head_epdms"] <= summary["oracle_epdms"] <= 100.0
+    # the cross-validated estimate: one fold per scene when there are fewer scenes than the 5 folds asked for
+    assert summary["cv_folds"] == min(5, summary["scenes"]) and 0.0 <= summary["cv_pick_epdms"] <= summary["oracle_epdms"]
+    assert summary["epoch_selection"] == "pick" and summary["held_out_pick_epdms"] is not None
     saved = torch.load(out, weights_only=True)
     assert saved["metadata"]["inference_start_timestep"] == 0
     assert saved["feature_names"] == list(FEATURE_NAMES + EGO_HISTORY_NAMES)  # tracked path + history comfort by default
@@ -59,6 +62,9 @@ def test_fit_cli_writes_a_scorer_that_pie_loads(caches, capsys):
     assert torch.load(caches / "plain.pt", weights_only=True)["feature_names"] == list(FEATURE_NAMES)
     assert main(args) == 0  # a rerun resumes the finished journals
     capsys.readouterr()
+    assert main([*args[:-1], str(caches / "last.pt"), "--epoch-selection", "last", "--cv-folds", "0"]) == 0
+    summary = json.loads(capsys.readouterr().out)  # nothing held out, no cross-validation asked for
+    assert summary["held_out_pick_epdms"] is None and summary["cv_pick_epdms"] is None and summary["cv_folds"] == 0
     assert main([*args[:-1], str(caches / "heads.pt"), "--subscores"]) == 0  # same journals, sub-score heads too
     assert json.loads(capsys.readouterr().out)["selection"] == "sum"
     saved = torch.load(caches / "heads.pt", weights_only=True)
@@ -79,6 +85,8 @@ def test_fit_cli_refuses_bad_input(caches, tmp_path):
         main([*base, "--metric-cache", str(caches / "metric"), "--selection", "subscores"])
     with pytest.raises(SystemExit, match="at least 2"):
         main([*base, "--metric-cache", str(caches / "metric"), "--scenes", "1"])
+    with pytest.raises(SystemExit, match="--cv-folds 1"):
+        main([*base, "--metric-cache", str(caches / "metric"), "--cv-folds", "1"])
     with pytest.raises(SystemExit, match="--members 0"):
         main([*base, "--metric-cache", str(caches / "metric"), "--members", "0"])
     (tmp_path / "empty_metric").mkdir()

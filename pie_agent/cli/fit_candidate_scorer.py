@@ -26,7 +26,7 @@ from typing import List, Optional
 import numpy as np
 import torch
 
-from pie_agent.candidate_scorer import SELECTIONS
+from pie_agent.candidate_scorer import EPOCH_SELECTIONS, SELECTIONS
 
 
 class _TokenSubset(torch.utils.data.Dataset):
@@ -68,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
                              "(pie_agent.tracked_path) and the exact history comfort (pie_agent.candidate_comfort); "
                              "a feature cache written before the ego_history_feature key needs this or a rebuild")
     parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--epoch-selection", choices=EPOCH_SELECTIONS, default="pick",
+                        help="which epoch a fit keeps: best held-out pick (default), lowest held-out listwise loss, "
+                             "or the last epoch of a fit on every scene (candidate_scorer.fit_scorer)")
+    parser.add_argument("--cv-folds", type=int, default=5,
+                        help="also estimate the pick on unseen scenes by this many-fold cross-validation over the "
+                             "scored scenes (as many extra fits; 0 skips it)")
     parser.add_argument("--members", type=int, default=1,
                         help="fit this many seeds (--seed, --seed + 1, ...) that rank together: one ensemble file")
     parser.add_argument("--seed", type=int, default=0)
@@ -82,7 +88,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     from navsim_ext.evaluation.backend import PDMBackend
     from navsim_ext.training.dataset import CacheOnlyDataset
     from pie_agent.agent import PIEAgent
-    from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_ensemble, fit_scorer, save_scorer
+    from pie_agent.candidate_scorer import (SUBSCORE_NAMES, choose, cross_validated_pick_epdms, fit_ensemble,
+                                            fit_scorer, save_scorer)
     from pie_agent.candidate_comfort import EGO_HISTORY_KEY
     from pie_agent.candidate_selection import candidate_metrics, collect_from_cache, score_candidates
     from pie_agent.cli.visualize import choose_config
@@ -91,6 +98,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         raise SystemExit(f"--scenes {args.scenes}: need at least 2 scenes to fit and hold out")
     if args.members < 1:
         raise SystemExit(f"--members {args.members}: need at least 1")
+    if args.cv_folds and not 2 <= args.cv_folds <= args.scenes:
+        raise SystemExit(f"--cv-folds {args.cv_folds}: 0 (skip) or between 2 and --scenes ({args.scenes})")
     selection = args.selection or ("sum" if args.subscores else "listwise")
     if selection != "listwise" and not args.subscores:
         raise SystemExit(f"--selection {selection} ranks by predicted sub-scores: add --subscores")
@@ -125,18 +134,29 @@ def main(argv: Optional[List[str]] = None) -> int:
     epdms = score_candidates(found, Path(args.work), args.metric_cache, None, worker, args.workers, resume=True)
     subscores = (candidate_metrics(Path(args.work), found.tokens, epdms.shape[1], SUBSCORE_NAMES)
                  if args.subscores else None)
-    options = dict(epochs=args.epochs, temperature=args.temperature, seed=args.seed, subscores=subscores,
-                   selection=selection)
-    fit = fit_scorer(found.features, epdms, **options) if args.members == 1 else \
-        fit_ensemble(found.features, epdms, members=args.members, **options)
+    options = dict(epochs=args.epochs, temperature=args.temperature, seed=args.seed, selection=selection,
+                   epoch_selection=args.epoch_selection)
+
+    def fit_on(rows: np.ndarray):
+        part = dict(options, subscores=None if subscores is None else subscores[rows])
+        return (fit_scorer(found.features[rows], epdms[rows], **part) if args.members == 1 else
+                fit_ensemble(found.features[rows], epdms[rows], members=args.members, **part))
+
+    fit = fit_on(np.arange(len(epdms)))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_scorer(fit.scorer, args.out, inference_start_timestep=agent.config.inference_start_timestep,
                 scenes=len(tokens), checkpoint=str(args.checkpoint))
     rows = np.arange(len(epdms))
+    folds = min(args.cv_folds, len(epdms))  # fewer scored scenes than asked for: one scene per fold
+    cv_pick = None if not folds else cross_validated_pick_epdms(
+        epdms, lambda rest, fold: choose(fit_on(rest).scorer, found.features[fold]), folds=folds, seed=args.seed)
     summary = {"scenes": len(tokens), "head_epdms": round(100 * float(epdms[rows, found.scores.argmax(1)].mean()), 2),
                "oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2),
+               # the epoch-selection criterion itself (best of the epochs on the held-out tenth): optimistic
                "held_out_pick_epdms": (max(fit.history["val_pick_epdms"], default=None) if args.members == 1
                                        else fit.history["val_pick_epdms"]),  # per member for an ensemble
+               # each scene picked by a fit that did not see it: the estimate to expect on new scenes
+               "cv_pick_epdms": cv_pick, "cv_folds": folds, "epoch_selection": args.epoch_selection,
                "members": args.members, "selection": selection,
                "out": str(args.out)}
     print(json.dumps(summary, indent=2))
