@@ -117,3 +117,35 @@ def test_cli_prints_the_table_writes_json_and_fails_cleanly(tmp_path, capsys):
     assert json.loads(out_json.read_text())["metrics"]["score"]["difference"]["mean_difference"] == 0.0
     assert compare_scores.main([str(a), str(tmp_path / "nope")]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def _v2_row(token, score, nc=1.0, dac=1.0, ddc=1.0, tlc=1.0, ep=1.0):
+    return {"token": token, "valid": True, "score": score, "no_at_fault_collisions": nc,
+            "drivable_area_compliance": dac, "driving_direction_compliance": ddc, "traffic_light_compliance": tlc,
+            "ego_progress": ep, "time_to_collision_within_bound": 1.0, "lane_keeping": 1.0, "history_comfort": 1.0}
+
+
+def test_gap_by_cause_attributes_each_scene_to_the_first_failed_multiplier(tmp_path, capsys):
+    from navsim_ext.evaluation.compare import gap_by_cause
+
+    # A collides in c1 (and leaves the road: NC comes first), leaves the road in d1, drives slower in s1 / s2
+    a = write_csv(str(tmp_path / "a" / "1.csv"), [_v2_row("c1", 0.0, nc=0.0, dac=0.0), _v2_row("d1", 0.0, dac=0.0),
+                                                  _v2_row("s1", 0.7, ep=0.4), _v2_row("s2", 0.9, ep=0.8)], "v2")
+    b = write_csv(str(tmp_path / "b" / "1.csv"), [_v2_row("c1", 1.0), _v2_row("d1", 0.8), _v2_row("s1", 1.0),
+                                                  _v2_row("s2", 0.8, nc=0.5)], "v2")
+    out = compare_score_tables(a, b, resamples=200)["by_cause"]
+    assert list(out) == ["no_at_fault_collisions", "drivable_area_compliance", "none"]  # groups A has, in order
+    assert out["no_at_fault_collisions"] == {"scenes": 1, "a": 0.0, "b": 100.0, "points": -25.0}
+    assert out["drivable_area_compliance"]["points"] == -20.0
+    assert out["none"]["scenes"] == 2 and out["none"]["points"] == round(100 * (-0.3 + 0.1) / 4, 2)
+    assert out["none"]["subscores"]["ego_progress"] == [60.0, 100.0]
+    total = sum(group["points"] for group in out.values())  # the shares add up to the mean difference
+    assert total == pytest.approx(100 * ((0 + 0 + 0.7 + 0.9) - (1 + 0.8 + 1 + 0.8)) / 4, abs=0.02)
+    assert compare_scores.main([a, b, "--resamples", "200"]) == 0
+    assert "A - B by the first multiplicative metric A fails" in capsys.readouterr().out
+    # v1 tables (no TLC / lane keeping): only NC and DAC multiply, a DDC of 0 is not a cause
+    v1 = {"t": {"score": 0.5, "no_at_fault_collisions": 1.0, "drivable_area_compliance": 1.0,
+                "driving_direction_compliance": 0.0, "ego_progress": 0.5}}
+    assert list(gap_by_cause(v1, v1, ["t"])) == ["none"]
+    assert gap_by_cause({"t": {"score": 1.0}}, {"t": {"score": 1.0}}, ["t"]) is None  # columns missing
+    assert compare_score_tables(a, b, metrics=["score"], resamples=200)["by_cause"] is None

@@ -49,6 +49,14 @@ def format_comparison(result: Dict[str, Any]) -> str:
             interval = f"[{gap['low']:+.1f}, {gap['high']:+.1f}]"
             lines.append(f"{metric:<32} {a:>6} {b:>6} {gap['mean_difference']:>+7.1f}  {interval:<18} "
                          f"{entry['scenes']}")
+    causes = result.get("by_cause")
+    if causes:
+        lines += ["", "A - B by the first multiplicative metric A fails (points add up to the score's A - B):",
+                  f"{'A fails':<32} {'A':>6} {'B':>6} {'points':>7}  scenes"]
+        for cause, entry in causes.items():
+            lines.append(f"{cause:<32} {entry['a']:>6.1f} {entry['b']:>6.1f} {entry['points']:>+7.2f}  {entry['scenes']}")
+        for metric, (a, b) in causes.get("none", {}).get("subscores", {}).items():
+            lines.append(f"  fails none, {metric:<28} {a:>6.1f} {b:>6.1f}")
     return "\n".join(lines)
 
 

@@ -103,6 +103,51 @@ def _is_number(text: str) -> bool:
     return True
 
 
+# The multiplicative sub-scores of each version, in the order a failure is attributed: a scene is counted under the
+# first one its agent fails (< 1). v2 EPDMS multiplies four; v1 PDMS two (its DDC has weight 0).
+MULTIPLICATIVE_V2 = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                     "traffic_light_compliance")
+MULTIPLICATIVE_V1 = ("no_at_fault_collisions", "drivable_area_compliance")
+PASSES_ALL = "none"  # the cause of a scene whose agent passes every multiplicative metric: the weighted part
+
+
+def gap_by_cause(table_a: Mapping[str, Mapping[str, float]], table_b: Mapping[str, Mapping[str, float]],
+                 tokens: Sequence[str]) -> Optional[Dict[str, Dict[str, Any]]]:
+    """Where A's score differs from B's: each token is attributed to the first multiplicative metric A fails
+    (:data:`MULTIPLICATIVE_V2` when the tables hold v2 columns, else :data:`MULTIPLICATIVE_V1`), or to
+    :data:`PASSES_ALL`. Per cause: ``scenes``, the mean ``score`` of A and B there (percent) and ``points``, that
+    group's share of the overall mean A - B (points; the shares add up to it). The :data:`PASSES_ALL` group also
+    lists A's and B's mean of every other sub-score (``subscores``: {metric: [a, b]}). None when the tables lack
+    ``score`` or the multiplicative columns, or no token has a finite score in both."""
+    first = next(iter(table_a.values()), {})
+    causes = MULTIPLICATIVE_V2 if "traffic_light_compliance" in first else MULTIPLICATIVE_V1
+    if not tokens or any(name not in first for name in ("score", *causes)):
+        return None
+    tokens = [t for t in tokens if math.isfinite(table_a[t]["score"]) and math.isfinite(table_b[t]["score"])]
+    if not tokens:
+        return None
+    groups: Dict[str, list] = {}
+    for token in tokens:
+        failed = next((c for c in causes if table_a[token][c] < 1.0), PASSES_ALL)  # NaN compares False: not failed
+        groups.setdefault(failed, []).append(token)
+    out: Dict[str, Dict[str, Any]] = {}
+    for cause in (*causes, PASSES_ALL):
+        members = groups.get(cause, [])
+        if not members:
+            continue
+        a = np.array([table_a[t]["score"] for t in members])
+        b = np.array([table_b[t]["score"] for t in members])
+        out[cause] = {"scenes": len(members), "a": round(100.0 * float(a.mean()), 2),
+                      "b": round(100.0 * float(b.mean()), 2),
+                      "points": round(100.0 * float((a - b).sum()) / len(tokens), 2)}
+        if cause == PASSES_ALL:
+            rest = [m for m in first if m != "score" and m not in causes and m in table_b[members[0]]]
+            out[cause]["subscores"] = {m: [round(100.0 * float(np.nanmean([table_a[t][m] for t in members])), 2),
+                                           round(100.0 * float(np.nanmean([table_b[t][m] for t in members])), 2)]
+                                       for m in rest if np.isfinite([table_a[t][m] for t in members]).any()}
+    return out
+
+
 def compare_score_tables(path_a, path_b, metrics: Optional[Sequence[str]] = None, confidence: float = 0.95,
                          resamples: int = 10_000, seed: int = 0) -> Dict[str, Any]:
     """Per-token CSVs (or evaluation folders) of agents A and B -> per metric the mean of each (in percent) over the
@@ -110,7 +155,8 @@ def compare_score_tables(path_a, path_b, metrics: Optional[Sequence[str]] = None
 
     ``metrics=None`` compares every score column the two files share in A's column order, ``score`` (EPDMS or
     PDMS) first. A metric that is NaN for some tokens (e.g. EC outside two-frame pairs) is compared on the tokens
-    where both are finite; one finite in fewer than two shared tokens is reported with ``"difference": None``."""
+    where both are finite; one finite in fewer than two shared tokens is reported with ``"difference": None``.
+    ``by_cause``: :func:`gap_by_cause` of the shared tokens (None when ``metrics`` leaves out what it needs)."""
     csv_a, table_a = read_token_table(path_a, metrics)
     csv_b, table_b = read_token_table(path_b, metrics)
     shared = sorted(set(table_a) & set(table_b))
@@ -134,8 +180,9 @@ def compare_score_tables(path_a, path_b, metrics: Optional[Sequence[str]] = None
         rows[metric] = entry
     return {"a": str(csv_a), "b": str(csv_b), "tokens_a": len(table_a), "tokens_b": len(table_b),
             "shared_tokens": len(shared), "only_a": len(set(table_a) - set(table_b)),
-            "only_b": len(set(table_b) - set(table_a)), "confidence": confidence, "metrics": rows}
+            "only_b": len(set(table_b) - set(table_a)), "confidence": confidence, "metrics": rows,
+            "by_cause": gap_by_cause(table_a, table_b, shared)}
 
 
-__all__ = ["paired_score_difference", "read_token_table", "compare_score_tables", "NON_METRIC_COLUMNS",
-           "SUMMARY_ROW_TOKENS"]
+__all__ = ["paired_score_difference", "read_token_table", "compare_score_tables", "gap_by_cause",
+           "NON_METRIC_COLUMNS", "SUMMARY_ROW_TOKENS", "MULTIPLICATIVE_V2", "MULTIPLICATIVE_V1", "PASSES_ALL"]
