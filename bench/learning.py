@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 RESULTS = Path(__file__).resolve().parent / "results"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learning_report import (curve_report, paired_differences, scene_breakdown, selection_differences, table,  # noqa: E402
-                             token_scores)
+from learning_report import (cause_table, curve_report, gap_to_human_by_cause, paired_differences,  # noqa: E402
+                             scene_breakdown, selection_differences, table, token_scores)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -366,6 +366,9 @@ def main(argv=None) -> int:
     print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
     print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
     print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
+    by_cause = gap_to_human_by_cause(scores)
+    print(f"points of the EPDMS gap to the human, by the first multiplicative metric failed (scenes):\n"
+          f"{cause_table(by_cause)}")
     differences = paired_differences(scores, seed=cfg.seed)
     for pair, gap in differences.items():
         print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
@@ -394,7 +397,7 @@ def main(argv=None) -> int:
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,
-        "by_scene_kind": by_kind, "paired_differences": differences,
+        "by_scene_kind": by_kind, "gap_to_human_by_cause": by_cause, "paired_differences": differences,
         "trajectory_fit": fit, "learning_curve": curve, "candidate_selection": selection, "steps": runner.timings,
         # a rerun that reuses finished steps reports each step's original seconds: the pipeline's real cost
         "pipeline_s": round(sum(t["seconds"] or t.get("original_seconds") or 0.0 for t in runner.timings.values()), 1),

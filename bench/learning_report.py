@@ -35,7 +35,28 @@ def token_scores(cfg, agents) -> Dict[str, Dict[str, Dict[str, float]]]:
     """``{agent: {token: {metric: value}}}`` of every row's v2 (EPDMS) per-token CSV, read once for both uses below."""
     from navsim_ext.synthetic.scene_breakdown import read_token_scores
 
-    return {name: read_token_scores(cfg.work / f"score_{name}_v2") for name in agents}
+    return {name: read_token_scores(cfg.work / f"score_{name}_v2", metrics=None) for name in agents}
+
+
+def gap_to_human_by_cause(scores) -> Dict[str, Any]:
+    """Every row's EPDMS minus the human's, split by the first multiplicative metric the row fails in each scene
+    (:func:`navsim_ext.evaluation.compare.gap_by_cause`): does it lose by crashing or by driving slowly?"""
+    from navsim_ext.evaluation.compare import gap_by_cause
+
+    human = scores.get("human")
+    if human is None:
+        return {}
+    return {row: gap_by_cause(per_token, human, sorted(set(per_token) & set(human)))
+            for row, per_token in scores.items() if row != "human"}
+
+
+def cause_table(by_cause: Dict[str, Any]) -> str:
+    """One line per row: the points of its gap to the human under each cause (NC, DAC, DDC, TLC, none)."""
+    short = {"no_at_fault_collisions": "NC", "drivable_area_compliance": "DAC", "driving_direction_compliance": "DDC",
+             "traffic_light_compliance": "TLC", "none": "none"}
+    return "\n".join(f"{row:<28} " + "  ".join(f"{short.get(c, c)} {g['points']:+.2f} ({g['scenes']})"
+                                              for c, g in causes.items())
+                     for row, causes in by_cause.items() if causes)
 
 
 def scene_breakdown(cfg, scores):

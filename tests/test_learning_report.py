@@ -37,3 +37,19 @@ def test_selection_differences_compare_picks_on_the_same_candidates(tmp_path):
     assert abs(report["learned_hc_gate_minus_learned"]["mean_difference"] - expected) < 0.006  # rounded to 0.01
     assert "learned_ensemble_hc_gate_minus_learned_ensemble" not in report  # the step saved no such pick
     assert {"learned_minus_head", "oracle_minus_head"} <= set(report)
+
+
+def test_gap_to_human_by_cause_covers_every_row_but_the_human():
+    def row(score, nc=1.0):
+        return {"score": score, "no_at_fault_collisions": nc, "drivable_area_compliance": 1.0,
+                "driving_direction_compliance": 1.0, "traffic_light_compliance": 1.0, "ego_progress": score}
+
+    scores = {"human": {"a": row(1.0), "b": row(1.0)}, "pie": {"a": row(0.0, nc=0.0), "b": row(0.8)},
+              "mlp": {"a": row(1.0), "b": row(0.9)}}
+    by_cause = report_module.gap_to_human_by_cause(scores)
+    assert set(by_cause) == {"pie", "mlp"}
+    assert by_cause["pie"]["no_at_fault_collisions"]["points"] == -50.0 and by_cause["pie"]["none"]["points"] == -10.0
+    assert list(by_cause["mlp"]) == ["none"] and by_cause["mlp"]["none"]["points"] == -5.0
+    lines = report_module.cause_table(by_cause).splitlines()
+    assert lines[0].startswith("pie") and "NC -50.00 (1)" in lines[0] and "none -10.00 (1)" in lines[0]
+    assert report_module.gap_to_human_by_cause({"pie": scores["pie"]}) == {}  # no human row: nothing to split
