@@ -37,8 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 RESULTS = Path(__file__).resolve().parent / "results"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learning_report import (cause_table, curve_report, gap_to_human_by_cause, paired_differences,  # noqa: E402
-                             scene_breakdown, selection_differences, table, token_scores)
+from learning_report import curve_report, scene_reports, selection_differences, table, token_scores  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -292,7 +291,6 @@ def main(argv=None) -> int:
     from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
     from pie_agent.pipeline_selection import run_candidate_selection
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
-    from navsim_ext.synthetic.scene_breakdown import label_table
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.config import PIEConfig
 
@@ -362,17 +360,7 @@ def main(argv=None) -> int:
     fit = fit_diagnosis(cfg, core, runner)
     print(table({**core["scores"], **reference, **ablation}))
     scores = token_scores(cfg, [*core["scores"], *reference, *ablation])
-    by_label, by_kind = scene_breakdown(cfg, scores)
-    print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
-    print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
-    print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
-    by_cause = gap_to_human_by_cause(scores)
-    print(f"points of the EPDMS gap to the human, by the first multiplicative metric failed (scenes):\n"
-          f"{cause_table(by_cause)}")
-    differences = paired_differences(scores, seed=cfg.seed)
-    for pair, gap in differences.items():
-        print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
-              f"{gap['high']:+.1f}] over {gap['scenes']} scenes (paired bootstrap)")
+    by_label, by_kind, by_cause, differences = scene_reports(cfg, scores)
     if curve:
         print(curve_report(cfg, curve, {**core["scores"], **reference},
                            {**scores, **token_scores(cfg, curve["scores"])}))

@@ -68,6 +68,25 @@ def scene_breakdown(cfg, scores):
             scores_by_label(read_scene_kinds(cfg.root), scores, reference="human", with_none=False))
 
 
+def scene_reports(cfg, scores) -> tuple:
+    """Every row's per-scene reports, printed and returned: EPDMS by scene label and by scene kind (with each kind's
+    points of the gap to the human), :func:`gap_to_human_by_cause` and :func:`paired_differences`."""
+    from navsim_ext.synthetic.scene_breakdown import label_table
+
+    by_label, by_kind = scene_breakdown(cfg, scores)
+    print(f"EPDMS by scene label (metadata/scenes.csv; a scene may carry several):\n{label_table(by_label)}")
+    print(f"EPDMS by scene kind:\n{label_table(by_kind)}")
+    print(f"points of the EPDMS gap to the human, by scene kind:\n{label_table(by_kind, 'gap_points')}")
+    by_cause = gap_to_human_by_cause(scores)
+    print(f"points of the EPDMS gap to the human, by the first multiplicative metric failed (scenes):\n"
+          f"{cause_table(by_cause)}")
+    differences = paired_differences(scores, seed=cfg.seed)
+    for pair, gap in differences.items():
+        print(f"EPDMS {pair:<36} {gap['mean_difference']:+6.1f} points, 95 % interval [{gap['low']:+.1f}, "
+              f"{gap['high']:+.1f}] over {gap['scenes']} scenes (paired bootstrap)")
+    return by_label, by_kind, by_cause, differences
+
+
 def paired_differences(scores, seed: int, baselines=("ego_status_mlp", "constant_velocity")) -> Dict[str, Any]:
     """EPDMS of every PIE row minus each baseline (and the EMA row minus its raw weights, a drivable-checked or re-ranked
     row minus the same row as the head picks), per test scene, with a 95 % paired-bootstrap interval in points: how much of a gap the
