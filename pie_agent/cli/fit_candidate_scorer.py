@@ -142,11 +142,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         return (fit_scorer(found.features[rows], epdms[rows], **part) if args.members == 1 else
                 fit_ensemble(found.features[rows], epdms[rows], members=args.members, **part))
 
-    fit = fit_on(np.arange(len(epdms)))
+    rows = np.arange(len(epdms))
+    fit = fit_on(rows)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_scorer(fit.scorer, args.out, inference_start_timestep=agent.config.inference_start_timestep,
                 scenes=len(tokens), checkpoint=str(args.checkpoint))
-    rows = np.arange(len(epdms))
     folds = min(args.cv_folds, len(epdms))  # fewer scored scenes than asked for: one scene per fold
     cv_pick = None if not folds else cross_validated_pick_epdms(
         epdms, lambda rest, fold: choose(fit_on(rest).scorer, found.features[fold]), folds=folds, seed=args.seed)
