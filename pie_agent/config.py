@@ -38,6 +38,12 @@ class PIEConfig:
     bev_features_channels: int = 64
     bev_upsample_factor: int = 2
     bev_down_sample_factor: int = 4
+    # Not in the paper (Transfuser's BEV path has neither; both off = the paper): lateral FPN connections from the
+    # LiDAR stages 1-3 into the top-down path, so the BEV feature resolves R/4 cells instead of an interpolated R/16
+    # grid (8 m cells at bev_radius 64); and a semantic head that reads the front half of the BEV feature
+    # (x >= 0, the target's rows) instead of learning a warp of the whole square onto it. docs/pie_model.md.
+    bev_fpn_lateral: bool = False
+    bev_semantic_front_crop: bool = False
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.

@@ -8,7 +8,7 @@ gives the dense BEV feature used by the semantic head and the diffusion planner.
 """
 from __future__ import annotations
 
-from typing import Tuple
+from typing import List, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -60,6 +60,9 @@ class TransfuserBackbone(nn.Module):
         self.up_conv5 = nn.Conv2d(bev_ch, bev_ch, 3, padding=1)
         self.up_conv4 = nn.Conv2d(bev_ch, bev_ch, 3, padding=1)
         self.bev_size = config.lidar_resolution // config.bev_down_sample_factor
+        if config.bev_fpn_lateral:  # 1x1 projections of LiDAR stages 3, 2, 1 (R/16, R/8, R/4) into the top-down path
+            self.lateral = nn.ModuleList([nn.Conv2d(c, bev_ch, 1) for c in reversed(lidar_ch[:3])])
+            self.up_conv3 = nn.Conv2d(bev_ch, bev_ch, 3, padding=1)
         self.fused_channels = lidar_ch[-1]
         self.memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
         self.to(memory_format=self.memory_format)
@@ -75,21 +78,37 @@ class TransfuserBackbone(nn.Module):
         return image, lidar
 
     def bev_fpn(self, lidar: torch.Tensor) -> torch.Tensor:
-        """Transfuser's top-down path (p5 -> p4 -> p3) on the last LiDAR map."""
+        """Transfuser's top-down path (p5 -> p4 -> p3) on the last LiDAR map: p3 is p4 (R/16) interpolated to R/4."""
         p5 = F.relu(self.c5_conv(lidar))
         p4 = F.relu(self.up_conv5(F.interpolate(p5, scale_factor=self.config.bev_upsample_factor,
                                                 mode="bilinear", align_corners=False)))
         p3 = F.interpolate(p4, size=(self.bev_size, self.bev_size), mode="bilinear", align_corners=False)
         return F.relu(self.up_conv4(p3))
 
+    def bev_fpn_lateral(self, stages: List[torch.Tensor]) -> torch.Tensor:
+        """FPN top-down path over the LiDAR stages 1-4 (``config.bev_fpn_lateral``): at R/16, R/8 and R/4 the
+        upsampled map plus a 1x1 projection of that stage, then a 3x3 conv; (B, bev_ch, R/4, R/4) as
+        :meth:`bev_fpn`."""
+        x = F.relu(self.c5_conv(stages[3]))
+        for stage, lateral, conv in zip(reversed(stages[:3]), self.lateral, (self.up_conv5, self.up_conv3,
+                                                                             self.up_conv4)):
+            x = F.interpolate(x, size=stage.shape[2:], mode="bilinear", align_corners=False) + lateral(stage)
+            x = F.relu(conv(x))
+        if x.shape[-1] != self.bev_size:
+            x = F.interpolate(x, size=(self.bev_size, self.bev_size), mode="bilinear", align_corners=False)
+        return x
+
     def forward(self, camera: torch.Tensor, lidar: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         image = self.image_encoder.stem(camera.contiguous(memory_format=self.memory_format))
         lidar = self.lidar_encoder.stem(lidar.contiguous(memory_format=self.memory_format))
+        stages = []
         for index in range(4):
             image = self.image_encoder.stage(index, image)
             lidar = self.lidar_encoder.stage(index, lidar)
             image, lidar = self.fuse(index, image, lidar)
-        return self.bev_fpn(lidar), lidar
+            stages.append(lidar)
+        bev = self.bev_fpn_lateral(stages) if self.config.bev_fpn_lateral else self.bev_fpn(lidar)
+        return bev, lidar
 
 
 __all__ = ["TransfuserBackbone", "build_fusion"]

@@ -57,16 +57,23 @@ class ActionHead(nn.Module):
 
 
 class BEVSemanticHead(nn.Module):
-    """BEV feature (B, C, h, w) -> class logits (B, num_classes, H, W) resized to the target frame."""
+    """BEV feature (B, C, h, w) -> class logits (B, num_classes, H, W) resized to the target frame.
 
-    def __init__(self, in_channels: int, num_classes: int, frame: Tuple[int, int]) -> None:
+    The feature's rows span x in [-R, R), the target's only [0, R). Transfuser resizes the whole square onto the
+    target, so the network has to learn that warp; with ``front_crop`` (not in the paper) the head reads rows
+    h/2.. (x >= 0) and the resize is geometric (columns already agree: y from -R to R)."""
+
+    def __init__(self, in_channels: int, num_classes: int, frame: Tuple[int, int], front_crop: bool = False) -> None:
         super().__init__()
         self.conv = nn.Conv2d(in_channels, in_channels, 3, padding=1)
         self.classifier = nn.Conv2d(in_channels, num_classes, 1)
         self.frame = tuple(frame)
+        self.front_crop = front_crop
 
     def forward(self, bev_feature: torch.Tensor) -> torch.Tensor:
         logits = self.classifier(F.relu(self.conv(bev_feature)))
+        if self.front_crop:  # after the conv, so the rows at x = 0 still see the context behind them
+            logits = logits[:, :, logits.shape[2] // 2:]
         return F.interpolate(logits, size=self.frame, mode="bilinear", align_corners=False)
 
 

@@ -61,7 +61,7 @@ class PIEModel(nn.Module):
         self.decoder = PlanningDecoder(config)
         self.agent_head = AgentHead(d, config.d_ffn, config.bev_radius)
         self.bev_semantic_head = BEVSemanticHead(config.bev_features_channels, config.num_bev_classes,
-                                                 config.bev_semantic_frame)
+                                                 config.bev_semantic_frame, config.bev_semantic_front_crop)
         self.velocity_head = VelocityHead(d, config.d_ffn) if config.use_velocity_head else None
         self.action_head = ActionHead(d, config.d_ffn) if config.use_action_head else None
         self.ami = ActionMotionInteraction(d, config.num_heads, config.ami_shared, config.decoder_dropout) \
