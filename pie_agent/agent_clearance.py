@@ -23,10 +23,12 @@ def agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], thres
     (rear-axle) pose to the centres of the confident predicted agents at that time, minus both bounding radii.
 
     pred: ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits (confident: sigmoid >= ``threshold``) and
-    optional ``agent_velocities`` (B, N, 2; absent: the agents stand still)."""
-    states = pred["agent_states"].float()  # (B, N, 5)
-    confident = pred["agent_labels"].float().sigmoid() >= threshold  # (B, N)
-    velocity = pred.get("agent_velocities")
+    optional ``agent_velocities`` (B, N, 2; absent: the agents stand still); the same under ``dense_`` keys (the
+    dense vehicle head, ``PIEConfig.dense_agent_head``) take precedence."""
+    prefix = "dense_" if "dense_agent_states" in pred else ""
+    states = pred[f"{prefix}agent_states"].float()  # (B, N, 5)
+    confident = pred[f"{prefix}agent_labels"].float().sigmoid() >= threshold  # (B, N)
+    velocity = pred.get(f"{prefix}agent_velocities")
     velocity = torch.zeros_like(states[..., :2]) if velocity is None else velocity.float()
     p = poses.shape[2]
     times = torch.arange(1, p + 1, dtype=poses.dtype, device=poses.device) * dt  # (P,)

@@ -44,6 +44,9 @@ class PIEConfig:
     # (x >= 0, the target's rows) instead of learning a warp of the whole square onto it. docs/pie_model.md.
     bev_fpn_lateral: bool = False
     bev_semantic_front_crop: bool = False
+    # Not in the paper: a CenterPoint-style vehicle head on the BEV feature (pie_agent/model/dense_agent_head.py);
+    # the re-ranker's agent-clearance columns read its boxes instead of the agent head's. docs/pie_model.md.
+    dense_agent_head: bool = False
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
@@ -123,6 +126,7 @@ class PIEConfig:
     focal_gamma: float = 2.0
     agent_class_weight: float = 10.0
     agent_box_weight: float = 1.0
+    dense_agent_weight: float = 5.0  # dense_agent_head: x (centre focal loss + box / velocity L1); not tuned
     bev_semantic_weight: float = 14.0
     # per-class weights of the BEV cross-entropy (num_bev_classes values, pie_agent.bev_semantic.BEV_CLASS_NAMES
     # order); None = unweighted (Transfuser's). Vehicles cover a few pixels and the unweighted head never paints them

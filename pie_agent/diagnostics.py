@@ -101,20 +101,22 @@ def match_agents(pred_xy: np.ndarray, pred_prob: np.ndarray, gt_xy: np.ndarray, 
 class AgentDetection:
     """Accumulates the agent-head quality described in :func:`agent_detection`."""
 
-    def __init__(self, radius_m: float = 2.0, threshold: float = 0.5, near_m: float = 16.0) -> None:
+    def __init__(self, radius_m: float = 2.0, threshold: float = 0.5, near_m: float = 16.0, prefix: str = "") -> None:
         self.radius_m, self.threshold, self.near_m = radius_m, threshold, near_m
+        self.prefix = prefix  # "dense_": the dense vehicle head's boxes (PIEConfig.dense_agent_head)
         self.totals = dict(gt=0, predicted=0, matched=0, near=0, near_matched=0)
         self.errors: Dict[str, float] = dict(centre=0.0, heading=0.0, velocity=0.0, velocity_zero=0.0)
         self.samples, self.with_velocity = 0, False
 
     def update(self, pred: Predictions, targets: Mapping[str, torch.Tensor]) -> None:
-        pred_states = pred["agent_states"].float().cpu().numpy()
-        pred_prob = pred["agent_labels"].float().sigmoid().cpu().numpy()
+        key = self.prefix
+        pred_states = pred[f"{key}agent_states"].float().cpu().numpy()
+        pred_prob = pred[f"{key}agent_labels"].float().sigmoid().cpu().numpy()
         gt_states = targets["agent_states"].float().cpu().numpy()
         gt_valid = targets["agent_labels"].bool().cpu().numpy()
-        self.with_velocity = "agent_velocities" in pred and "agent_velocities" in targets
+        self.with_velocity = f"{key}agent_velocities" in pred and "agent_velocities" in targets
         if self.with_velocity:  # converted once per batch, indexed per sample below
-            pred_vel = pred["agent_velocities"].float().cpu().numpy()
+            pred_vel = pred[f"{key}agent_velocities"].float().cpu().numpy()
             gt_vel = targets["agent_velocities"].float().cpu().numpy()
         totals, errors = self.totals, self.errors
         for b in range(len(gt_states)):
@@ -238,9 +240,13 @@ def bev_segmentation(model: torch.nn.Module, batches: Iterable[Batch], seed: int
 
 def diagnose(model: torch.nn.Module, batches: Iterable[Batch], seed: int = 0) -> Dict[str, Any]:
     """All three in one pass: the trajectory-fit entries at the top level (as :func:`trajectory_fit` returns them)
-    plus ``agent_detection`` and ``bev_segmentation`` sub-dicts."""
-    report = run_diagnostics(model, batches, {"fit": TrajectoryFit(), "agent_detection": AgentDetection(),
-                                              "bev_segmentation": BEVSegmentation()}, seed)
+    plus ``agent_detection`` and ``bev_segmentation`` sub-dicts, and ``dense_agent_detection`` (the same measure of
+    the dense vehicle head's boxes) for a model with ``dense_agent_head``."""
+    metrics = {"fit": TrajectoryFit(), "agent_detection": AgentDetection(), "bev_segmentation": BEVSegmentation()}
+    config = getattr(model, "config", None)
+    if getattr(config, "dense_agent_head", False):
+        metrics["dense_agent_detection"] = AgentDetection(prefix="dense_")
+    report = run_diagnostics(model, batches, metrics, seed)
     return {**report.pop("fit"), **report}
 
 

@@ -18,6 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from pie_agent.config import PIEConfig
 from pie_agent.model.anchors import command_to_action
+from pie_agent.model.dense_agent_head import dense_agent_loss
 
 Tensor = torch.Tensor
 
@@ -140,6 +141,9 @@ def pie_loss(targets: Dict[str, Tensor], predictions: Dict[str, Tensor], config:
     parts["agent_box_loss"] = config.agent_box_weight * agents["agent_box"]
     if "velocity" in agents:
         parts["velocity_loss"] = config.velocity_weight * agents["velocity"]
+    if "dense_heatmap" in predictions:  # PIEConfig.dense_agent_head (not in the paper)
+        parts["dense_agent_loss"] = config.dense_agent_weight * dense_agent_loss(predictions, targets,
+                                                                                 config.bev_radius)
 
     bev_logits, bev_target = predictions["bev_semantic_map"], targets["bev_semantic_map"]
     if bev_target.shape != (bev_logits.shape[0],) + tuple(bev_logits.shape[2:]):

@@ -18,6 +18,7 @@ from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_s
 from pie_agent.features import PREVIOUS_LIDAR_KEY
 from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
 from pie_agent.model.backbone import TransfuserBackbone
+from pie_agent.model.dense_agent_head import DenseAgentHead
 from pie_agent.model.diffusion_head import TruncatedDiffusionHead
 from pie_agent.model.drivable_check import off_drivable_counts, select_on_drivable
 from pie_agent.model.heads import ActionHead, AgentHead, BEVSemanticHead, VelocityHead
@@ -60,6 +61,8 @@ class PIEModel(nn.Module):
         self.query_embedding = nn.Embedding(self.num_planning_queries + config.num_bounding_boxes, d)
         self.decoder = PlanningDecoder(config)
         self.agent_head = AgentHead(d, config.d_ffn, config.bev_radius)
+        self.dense_agent_head = DenseAgentHead(config.bev_features_channels, config.bev_radius,
+                                               config.num_bounding_boxes) if config.dense_agent_head else None
         self.bev_semantic_head = BEVSemanticHead(config.bev_features_channels, config.num_bev_classes,
                                                  config.bev_semantic_frame, config.bev_semantic_front_crop)
         self.velocity_head = VelocityHead(d, config.d_ffn) if config.use_velocity_head else None
@@ -180,6 +183,8 @@ class PIEModel(nn.Module):
 
         pred: Dict[str, torch.Tensor] = dict(float32(self.agent_head, decoded["box_features"][:, n_plan:]))
         pred["bev_semantic_map"] = self.bev_semantic_head(bev_feature)
+        if self.dense_agent_head is not None:
+            pred.update(float32(self.dense_agent_head, bev_feature))
         if self.velocity_head is not None:
             pred["agent_velocities"] = float32(self.velocity_head, agent_features)
         action_logits = None

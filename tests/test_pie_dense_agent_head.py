@@ -1,0 +1,118 @@
+"""The dense (CenterPoint-style) vehicle head: target encoding, decoding, loss, and where its boxes are read."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from pie_agent import PIEConfig
+from pie_agent.agent_clearance import FREE, agent_clearance
+from pie_agent.diagnostics import AgentDetection
+from pie_agent.loss import pie_loss
+from pie_agent.model.dense_agent_head import (REGRESSION_CHANNELS, centre_focal_loss, decode, dense_agent_loss,
+                                              dense_targets)
+from pie_agent.model.pie import PIEModel
+
+RADIUS, GRID = 32.0, 16  # 4 m cells
+
+
+def _agents():
+    states = torch.tensor([[[10.3, -5.1, 0.4, 4.6, 1.9], [-20.7, 12.2, -2.9, 5.2, 2.1], [0.0, 0.0, 0.0, 0.0, 0.0]]])
+    valid = torch.tensor([[True, True, False]])
+    velocities = torch.tensor([[[6.0, -0.5], [-3.2, 1.1], [0.0, 0.0]]])
+    return states, valid, velocities
+
+
+def _perfect_prediction(states, valid, velocities):
+    """Heatmap logits and regression maps that say exactly what the targets say."""
+    target = dense_targets(states, valid, velocities, GRID, RADIUS)
+    heat = torch.logit(target["heatmap"].clamp(1e-4, 1 - 1e-4))[:, None]
+    regression = torch.zeros(1, REGRESSION_CHANNELS, GRID * GRID)
+    for n in torch.nonzero(target["inside"][0]).flatten().tolist():
+        regression[0, :, target["centre_cell"][0, n]] = target["regression"][0, n]
+    return heat, regression.reshape(1, REGRESSION_CHANNELS, GRID, GRID), target
+
+
+def test_targets_then_decode_recover_the_boxes_and_velocities():
+    states, valid, velocities = _agents()
+    heat, regression, target = _perfect_prediction(states, valid, velocities)
+    assert target["inside"].tolist() == [[True, True, False]]
+    assert torch.isclose(target["heatmap"].amax(), torch.tensor(1.0))
+    out = decode(heat, regression, RADIUS, max_agents=5)
+    confident = out["dense_agent_labels"][0].sigmoid() >= 0.5
+    assert int(confident.sum()) == 2  # two centres; the Gaussians' shoulders are no local maxima
+    decoded = out["dense_agent_states"][0, confident]
+    order = decoded[:, 0].argsort(descending=True)  # the agent at x = 10.3 first
+    assert torch.allclose(decoded[order][:, [0, 1, 3, 4]], states[0, :2][:, [0, 1, 3, 4]], atol=1e-4)
+    heading_error = torch.remainder(decoded[order][:, 2] - states[0, :2, 2] + math.pi, 2 * math.pi) - math.pi
+    assert heading_error.abs().max() < 1e-4
+    assert torch.allclose(out["dense_agent_velocities"][0, confident][order], velocities[0, :2], atol=1e-4)
+
+
+def test_focal_loss_prefers_the_right_heatmap():
+    states, valid, velocities = _agents()
+    heat, _, target = _perfect_prediction(states, valid, velocities)
+    shifted = torch.roll(heat, shifts=3, dims=-1)
+    right = centre_focal_loss(heat[:, 0], target["heatmap"])
+    wrong = centre_focal_loss(shifted[:, 0], target["heatmap"])
+    assert right < 0.05 * wrong
+
+
+def test_loss_is_zero_for_a_perfect_regression_and_grows_with_an_error():
+    states, valid, velocities = _agents()
+    heat, regression, _ = _perfect_prediction(states, valid, velocities)
+    targets = {"agent_states": states, "agent_labels": valid, "agent_velocities": velocities}
+    perfect = dense_agent_loss({"dense_heatmap": heat, "dense_regression": regression}, targets, RADIUS)
+    off = regression.clone()
+    off[:, 6] += 1.0  # 5 m/s of vx everywhere
+    worse = dense_agent_loss({"dense_heatmap": heat, "dense_regression": off}, targets, RADIUS)
+    assert float(perfect) < 0.05 and float(worse) == pytest.approx(float(perfect) + 1.0, abs=1e-4)  # 1 unit per agent
+
+
+def test_model_with_the_dense_head_trains_it():
+    torch.manual_seed(0)
+    config = PIEConfig.tiny(dense_agent_head=True, bev_radius=RADIUS)
+    model = PIEModel(config)
+    b, n = 2, config.num_bounding_boxes
+    features = {"camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width),
+                "lidar_feature": torch.rand(b, 1, config.lidar_resolution, config.lidar_resolution),
+                "status_feature": torch.rand(b, config.status_dim)}
+    pred = model(features)
+    assert pred["dense_agent_states"].shape == (b, n, 5) and pred["dense_agent_labels"].shape == (b, n)
+    states = torch.zeros(b, n, 5)
+    states[:, 0] = torch.tensor([8.0, 2.0, 0.1, 4.5, 1.9])
+    valid = torch.zeros(b, n, dtype=torch.bool)
+    valid[:, 0] = True
+    targets = {"trajectory": torch.rand(b, config.num_poses, 3), "agent_states": states, "agent_labels": valid,
+               "agent_velocities": torch.zeros(b, n, 2),
+               "bev_semantic_map": torch.zeros(b, *config.bev_semantic_frame, dtype=torch.long)}
+    parts = pie_loss(targets, pred, config, features)
+    assert parts["dense_agent_loss"] > 0
+    parts["loss"].backward()
+    assert model.dense_agent_head.heatmap.weight.grad.abs().sum() > 0
+    assert "dense_agent_head.heatmap.weight" not in PIEModel(PIEConfig.tiny()).state_dict()
+
+
+def test_agent_clearance_reads_the_dense_boxes_when_present():
+    poses = torch.zeros(1, 1, 2, 3)
+    poses[0, 0, :, 0] = torch.tensor([5.0, 10.0])
+    far = {"agent_states": torch.tensor([[[60.0, 60.0, 0.0, 4.0, 2.0]]]), "agent_labels": torch.tensor([[5.0]])}
+    near = {"dense_agent_states": torch.tensor([[[10.0, 0.0, 0.0, 4.0, 2.0]]]),
+            "dense_agent_labels": torch.tensor([[5.0]]), "dense_agent_velocities": torch.zeros(1, 1, 2)}
+    queries_only = agent_clearance(poses, far, 0.5)
+    with_dense = agent_clearance(poses, {**far, **near}, 0.5)
+    assert queries_only.min() > 50.0 and with_dense[0, 0, 1] < 0.0 < FREE  # the dense box sits on pose 2
+
+
+def test_detection_diagnostic_scores_the_dense_boxes():
+    states, valid, _ = _agents()
+    pred = {"agent_states": torch.zeros(1, 3, 5), "agent_labels": torch.full((1, 3), -5.0),
+            "dense_agent_states": states + torch.tensor([0.5, 0.0, 0.0, 0.0, 0.0]),
+            "dense_agent_labels": torch.tensor([[5.0, 5.0, -5.0]])}
+    targets = {"agent_states": states, "agent_labels": valid}
+    queries, dense = AgentDetection(), AgentDetection(prefix="dense_")
+    queries.update(pred, targets)
+    dense.update(pred, targets)
+    assert queries.result()["recall"] == 0.0
+    assert dense.result()["recall"] == 1.0 and dense.result()["centre_error_m"] == pytest.approx(0.5)
