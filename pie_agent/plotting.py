@@ -130,23 +130,26 @@ def _save(fig, path: str) -> str:
     return path
 
 
-def _draw_predicted_agents(ax, predictions: Dict[str, Any], threshold: float = 0.5) -> None:
+def _draw_predicted_agents(ax, predictions: Dict[str, Any], threshold: float = 0.5, prefix: str = "",
+                           colour: str = "#ff7f0e", label: str = "agent head") -> None:
+    """Confident boxes (dashed) and 1 s velocity arrows of the agent head, or of the dense vehicle head
+    (``prefix="dense_"``)."""
     from navsim_ext.visualization.bev import box_polygon
     from matplotlib.patches import Polygon as MplPolygon
 
-    states, logits = predictions.get("agent_states"), predictions.get("agent_labels")
+    states, logits = predictions.get(f"{prefix}agent_states"), predictions.get(f"{prefix}agent_labels")
     if states is None or logits is None:
         return
-    velocities = predictions.get("agent_velocities")
+    velocities = predictions.get(f"{prefix}agent_velocities")
     shown = 1.0 / (1.0 + np.exp(-np.asarray(logits, dtype=np.float64))) > threshold
-    for index in np.flatnonzero(shown):
+    for count, index in enumerate(np.flatnonzero(shown)):
         x, y, heading, length, width = (float(v) for v in states[index][:5])
         ax.add_patch(MplPolygon(to_plot(box_polygon(x, y, heading, length, width)), closed=True, fill=False,
-                                edgecolor="#ff7f0e", lw=1.2, ls="--", zorder=14))
+                                edgecolor=colour, lw=1.2, ls="--", zorder=14, label=label if count == 0 else None))
         if velocities is not None:
             start, end = to_plot(np.array([[x, y], [x + velocities[index][0], y + velocities[index][1]]]))
             ax.annotate("", xy=end, xytext=start, zorder=15,
-                        arrowprops=dict(arrowstyle="->", color="#ff7f0e", lw=1.4))
+                        arrowprops=dict(arrowstyle="->", color=colour, lw=1.4))
 
 
 def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: float = 40.0,
@@ -186,6 +189,7 @@ def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: f
                     label=f"anchors ({set_name})" if k == 0 else None)
     _draw_trajectories(ax, predictions, None)
     _draw_predicted_agents(ax, predictions)
+    _draw_predicted_agents(ax, predictions, prefix="dense_", colour="#17becf", label="dense vehicle head")
     ax.legend(loc="lower right", fontsize=7)
     return _save(fig, path)
 
