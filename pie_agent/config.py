@@ -190,6 +190,11 @@ class PIEConfig:
                 self.motion_lidar_frames_back != self.earlier_lidar_input:
             bad("earlier_lidar_input", f"reads frame {self.earlier_lidar_input} back, the re-ranker's motion features "
                                        f"frame {self.motion_lidar_frames_back}: the features hold one earlier frame")
+        for field in dataclasses.fields(self):
+            if field.name.endswith("_weight"):  # a negative or NaN weight would train the wrong way without a word
+                value = getattr(self, field.name)
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value < float("inf"):
+                    bad(field.name, "must be a finite number >= 0 (a loss weight)")
         if not 0.0 < self.drivable_check_threshold < 1.0:
             bad("drivable_check_threshold", "must be a probability in (0, 1)")
         top = (self.inference_steps - 1) * self.inference_step_ratio

@@ -137,3 +137,10 @@ def test_pictures_draw_the_dense_boxes_in_their_own_colour():
     colours = [to_hex(patch.get_edgecolor()) for patch in ax.patches]
     plt.close(fig)
     assert colours.count("#ff7f0e") == 1 and colours.count("#17becf") == 2
+
+
+@pytest.mark.parametrize("field, value", [("dense_agent_weight", -1.0), ("agent_box_weight", float("nan")),
+                                          ("velocity_weight", "1")])
+def test_loss_weights_must_be_finite_and_not_negative(field, value):
+    with pytest.raises(ValueError, match=f"PIEConfig.{field}="):
+        PIEConfig.tiny(**{field: value})
