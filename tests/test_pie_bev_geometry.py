@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 
+from _pie_model_helpers import synthetic_batch
 from pie_agent import PIEConfig
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.heads import BEVSemanticHead
@@ -76,9 +77,7 @@ def test_model_trains_with_both_options():
     torch.manual_seed(0)
     config = PIEConfig.tiny(bev_fpn_lateral=True, bev_semantic_front_crop=True)
     model = PIEModel(config)
-    features = {"camera_feature": torch.rand(2, 3, config.camera_height, config.camera_width),
-                "lidar_feature": torch.rand(2, 1, config.lidar_resolution, config.lidar_resolution),
-                "status_feature": torch.rand(2, config.status_dim)}
+    features, _ = synthetic_batch(config, 2)
     pred = model(features)
     assert pred["bev_semantic_map"].shape == (2, config.num_bev_classes, *config.bev_semantic_frame)
     pred["bev_semantic_map"].sum().backward()

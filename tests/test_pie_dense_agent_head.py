@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from _pie_model_helpers import synthetic_batch
 from pie_agent import PIEConfig
 from pie_agent.agent_clearance import FREE, agent_clearance
 from pie_agent.diagnostics import AgentDetection
@@ -75,18 +76,9 @@ def test_model_with_the_dense_head_trains_it():
     config = PIEConfig.tiny(dense_agent_head=True, bev_radius=RADIUS)
     model = PIEModel(config)
     b, n = 2, config.num_bounding_boxes
-    features = {"camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width),
-                "lidar_feature": torch.rand(b, 1, config.lidar_resolution, config.lidar_resolution),
-                "status_feature": torch.rand(b, config.status_dim)}
+    features, targets = synthetic_batch(config, b)
     pred = model(features)
     assert pred["dense_agent_states"].shape == (b, n, 5) and pred["dense_agent_labels"].shape == (b, n)
-    states = torch.zeros(b, n, 5)
-    states[:, 0] = torch.tensor([8.0, 2.0, 0.1, 4.5, 1.9])
-    valid = torch.zeros(b, n, dtype=torch.bool)
-    valid[:, 0] = True
-    targets = {"trajectory": torch.rand(b, config.num_poses, 3), "agent_states": states, "agent_labels": valid,
-               "agent_velocities": torch.zeros(b, n, 2),
-               "bev_semantic_map": torch.zeros(b, *config.bev_semantic_frame, dtype=torch.long)}
     parts = pie_loss(targets, pred, config, features)
     assert parts["dense_agent_loss"] > 0
     parts["loss"].backward()
