@@ -14,7 +14,9 @@ the tracked-path columns (sets of session 17 on) - the fits without those (``no_
 variant is fitted with several seeds; reported per variant: the mean EPDMS of its pick on the test scenes (mean
 over seeds, and the paired-bootstrap difference of the first seed against the head and against the default fit)
 and a 5-fold cross-validation on the training scenes only (what one would use to choose, the test set not looked
-at).
+at). With ``--pool-with`` (repeatable) the scored sets of other work folders over the same scenes - other networks
+on the same world - join each scene's candidates, each candidate with its own network's features: whether a second
+network's candidates and view help the pick (the head row stays the first network's).
 
     python bench/candidate_scorer_variants.py --work /work/learn9 --label t0
 
@@ -154,6 +156,33 @@ def recompute_sets(work: Path, label: str, checkpoint: str, preset: str) -> Dict
     return sets
 
 
+PER_CANDIDATE = ("candidates", "scores", "off_drivable", "features", "epdms", "subscores")  # (N, K, ...) arrays
+
+
+def pool_sets(named_sets: List[tuple]) -> Dict[str, Dict[str, np.ndarray]]:
+    """[(work folder, :func:`load_sets` result), ...] of runs that scored the same scenes (other networks, same world)
+    -> one set per split whose candidates are all of theirs side by side (K = the sum), each candidate keeping its
+    own network's features; ``head_candidates`` = the first folder's K, whose head the report keeps."""
+    (first_work, first), rest = named_sets[0], named_sets[1:]
+    for work, sets in rest:
+        if "scorer_world" in sets or "scorer_world" in first:
+            raise ValueError(f"--pool-with {work}: pooling runs with a scorer world is not supported")
+        for split in ("train", "test"):
+            if list(sets[split]["tokens"]) != list(first[split]["tokens"]):
+                raise ValueError(f"--pool-with {work}: its {split} scenes are not those of {first_work} (same world, "
+                                 "same --scorer-scenes needed)")
+            if sets[split]["features"].shape[-1] != first[split]["features"].shape[-1]:
+                raise ValueError(f"--pool-with {work}: {sets[split]['features'].shape[-1]} features per candidate, "
+                                 f"{first_work} has {first[split]['features'].shape[-1]}")
+    pooled = {}
+    for split in ("train", "test"):
+        parts = [sets[split] for _, sets in named_sets]
+        pooled[split] = {**first[split], **{key: np.concatenate([part[key] for part in parts], axis=1)
+                                            for key in PER_CANDIDATE if key in first[split]}}
+        pooled[split]["head_candidates"] = first[split]["epdms"].shape[1]
+    return pooled
+
+
 def columns(options: Dict[str, Any], num_features: int) -> np.ndarray:
     """Indices of the features a variant uses of a set with ``num_features`` (its layout,
     ``candidate_scorer.feature_layout``): all but those whose name starts with its ``without`` prefix(es)."""
@@ -237,6 +266,10 @@ def evaluate(args) -> Dict[str, Any]:
     from pie_agent.pipeline_selection import stack_sets
 
     checkpoint, sets = scored_sets(args)
+    if args.pool_with:
+        sets = pool_sets([(args.work, sets)] + [(work, load_sets(Path(work), args.label, str(
+            Path(work) / "runs" / "pie_agent_small" / "run" / "checkpoints" / "last.ckpt"), args.preset))
+            for work in args.pool_with])
     train, test = sets["train"], sets["test"]
     training_scenes = len(train["epdms"])
     variants = dict(VARIANTS)
@@ -258,7 +291,8 @@ def evaluate(args) -> Dict[str, Any]:
         variants = {name: variants[name] for name in variants if name in args.variants or name == DEFAULT}
     tokens = [str(t) for t in test["tokens"]]
     rows_test, width = np.arange(len(tokens)), test["features"].shape[-1]
-    head = test["epdms"][rows_test, test["scores"].argmax(axis=1)]
+    own = test.get("head_candidates", test["epdms"].shape[1])  # pooled: the first network's head, over its own K
+    head = test["epdms"][rows_test, test["scores"][:, :own].argmax(axis=1)]
     results: Dict[str, Any] = {}
     first_picks: Dict[str, np.ndarray] = {}
     for name, options in variants.items():
@@ -295,8 +329,9 @@ def evaluate(args) -> Dict[str, Any]:
             "candidates": int(test["epdms"].shape[1]), "seeds": args.seeds, "folds": args.folds,
             "test_head_epdms": round(100 * float(head.mean()), 2),
             "test_oracle_epdms": round(100 * float(test["epdms"].max(axis=1).mean()), 2),
+            "pooled_with": list(args.pool_with or []),
             "train_head_epdms": round(100 * float(train["epdms"][np.arange(len(train["epdms"])),
-                                                                 train["scores"].argmax(axis=1)].mean()), 2),
+                                                                 train["scores"][:, :own].argmax(axis=1)].mean()), 2),
             "train_oracle_epdms": round(100 * float(train["epdms"].max(axis=1).mean()), 2),
             "variants": results}
 
@@ -308,6 +343,9 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--variants", type=lambda text: [v for v in text.split(",") if v], default=None,
                         help="comma-separated variant names to fit (the default fit always runs); default: all")
+    parser.add_argument("--pool-with", action="append", default=None, metavar="WORK",
+                        help="another work folder that scored the same scenes (another network): its candidates join "
+                             "each scene's, with their own features (repeatable)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "candidate_scorer_variants.json"))
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.folds < 2:

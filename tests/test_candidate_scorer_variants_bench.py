@@ -135,3 +135,39 @@ def test_no_profiles_keeps_the_summaries_the_status_and_the_ego_history_columns(
     no_tracked = bench.columns(bench.TRACKED_VARIANTS["listwise_t0.5_no_tracked"], width)
     assert [feature_layout(width)[i] for i in no_tracked] == \
         [name for name in feature_layout(width) if not name.startswith("tracked_")]
+
+
+def test_pool_with_puts_a_second_networks_candidates_beside_the_first(tmp_path):
+    bench = _bench()
+    rng = np.random.default_rng(3)
+    works = [tmp_path / "net_a", tmp_path / "net_b"]
+    sets = {}
+    for split, folder, file, scenes in (("train", "candidates_t0_train", "training_set.npz", 200),
+                                        ("test", "candidates_t0", "test_set.npz", 60)):
+        a, b = _scored_set(rng, scenes, prefix=split), _scored_set(rng, scenes, prefix=split)
+        # in half the scenes the good candidate is network b's: a's candidates all score 0 there, and vice versa
+        theirs = np.arange(scenes) % 2 == 1
+        for data in (a, b):  # only feature 0 carries anything: 101 noise inputs would blur a fit over 8 candidates
+            data["features"][..., 1:] = 0.0
+        a["epdms"][theirs], b["epdms"][~theirs] = 0.0, 0.0
+        a["features"][theirs, :, 0] -= 10.0  # what tells them apart: feature 0 ranks across the pooled candidates
+        b["features"][~theirs, :, 0] -= 10.0
+        a["scores"][:] = a["epdms"]  # network a's head is perfect on its own scenes
+        for work, data in zip(works, (a, b)):
+            (work / "runs" / folder).mkdir(parents=True, exist_ok=True)
+            np.savez(work / "runs" / folder / file, **data)
+        sets[split] = (a, b)
+    out = tmp_path / "pooled.json"
+    assert bench.main(["--work", str(works[0]), "--pool-with", str(works[1]), "--seeds", "1", "--folds", "2",
+                       "--threads", "1", "--variants", "listwise_t0.5", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["candidates"] == 8 and result["pooled_with"] == [str(works[1])]
+    assert result["test_oracle_epdms"] == 100.0  # every scene's good candidate is in the pool
+    assert result["test_head_epdms"] == 50.0  # a's head over a's own 4 candidates: right where a has the good one
+    assert result["variants"]["listwise_t0.5"]["test_epdms_mean"] > 80  # the fit finds b's candidates too
+    a, b = sets["test"]
+    np.savez(works[1] / "runs" / "candidates_t0" / "test_set.npz", **{**b, "tokens": np.array(
+        [f"x{i:03d}" for i in range(len(b["tokens"]))])})
+    with pytest.raises(ValueError, match="test scenes are not those"):
+        bench.main(["--work", str(works[0]), "--pool-with", str(works[1]), "--seeds", "1", "--folds", "2",
+                    "--out", str(out)])
