@@ -164,9 +164,10 @@ def pool_sets(named_sets: List[tuple]) -> Dict[str, Dict[str, np.ndarray]]:
     -> one set per split whose candidates are all of theirs side by side (K = the sum), each candidate keeping its
     own network's features; ``head_candidates`` = the first folder's K, whose head the report keeps."""
     (first_work, first), rest = named_sets[0], named_sets[1:]
+    for work, sets in named_sets:
+        if "scorer_world" in sets:
+            raise ValueError(f"--pool-with: {work} has a scorer world; pooling runs with one is not supported")
     for work, sets in rest:
-        if "scorer_world" in sets or "scorer_world" in first:
-            raise ValueError(f"--pool-with {work}: pooling runs with a scorer world is not supported")
         for split in ("train", "test"):
             if list(sets[split]["tokens"]) != list(first[split]["tokens"]):
                 raise ValueError(f"--pool-with {work}: its {split} scenes are not those of {first_work} (same world, "
@@ -244,13 +245,17 @@ def work_folder_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2)
 
 
+def default_checkpoint(work) -> str:
+    """The checkpoint a learning-bench work folder's PIE step leaves: ``<work>/runs/pie_agent_small/run/...``."""
+    return str(Path(work) / "runs" / "pie_agent_small" / "run" / "checkpoints" / "last.ckpt")
+
+
 def scored_sets(args) -> tuple:
     """(checkpoint path, :func:`load_sets` of ``args.work``) with torch limited to ``args.threads``."""
     import torch
 
     torch.set_num_threads(args.threads)
-    checkpoint = args.checkpoint or str(Path(args.work) / "runs" / "pie_agent_small" / "run" / "checkpoints" /
-                                        "last.ckpt")
+    checkpoint = args.checkpoint or default_checkpoint(args.work)
     return checkpoint, load_sets(Path(args.work), args.label, checkpoint, args.preset)
 
 
@@ -267,9 +272,8 @@ def evaluate(args) -> Dict[str, Any]:
 
     checkpoint, sets = scored_sets(args)
     if args.pool_with:
-        sets = pool_sets([(args.work, sets)] + [(work, load_sets(Path(work), args.label, str(
-            Path(work) / "runs" / "pie_agent_small" / "run" / "checkpoints" / "last.ckpt"), args.preset))
-            for work in args.pool_with])
+        sets = pool_sets([(args.work, sets)] + [(work, load_sets(Path(work), args.label, default_checkpoint(work),
+                                                                 args.preset)) for work in args.pool_with])
     train, test = sets["train"], sets["test"]
     training_scenes = len(train["epdms"])
     variants = dict(VARIANTS)

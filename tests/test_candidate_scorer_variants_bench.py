@@ -141,7 +141,6 @@ def test_pool_with_puts_a_second_networks_candidates_beside_the_first(tmp_path):
     bench = _bench()
     rng = np.random.default_rng(3)
     works = [tmp_path / "net_a", tmp_path / "net_b"]
-    sets = {}
     for split, folder, file, scenes in (("train", "candidates_t0_train", "training_set.npz", 200),
                                         ("test", "candidates_t0", "test_set.npz", 60)):
         a, b = _scored_set(rng, scenes, prefix=split), _scored_set(rng, scenes, prefix=split)
@@ -156,7 +155,6 @@ def test_pool_with_puts_a_second_networks_candidates_beside_the_first(tmp_path):
         for work, data in zip(works, (a, b)):
             (work / "runs" / folder).mkdir(parents=True, exist_ok=True)
             np.savez(work / "runs" / folder / file, **data)
-        sets[split] = (a, b)
     out = tmp_path / "pooled.json"
     assert bench.main(["--work", str(works[0]), "--pool-with", str(works[1]), "--seeds", "1", "--folds", "2",
                        "--threads", "1", "--variants", "listwise_t0.5", "--out", str(out)]) == 0
@@ -165,7 +163,6 @@ def test_pool_with_puts_a_second_networks_candidates_beside_the_first(tmp_path):
     assert result["test_oracle_epdms"] == 100.0  # every scene's good candidate is in the pool
     assert result["test_head_epdms"] == 50.0  # a's head over a's own 4 candidates: right where a has the good one
     assert result["variants"]["listwise_t0.5"]["test_epdms_mean"] > 80  # the fit finds b's candidates too
-    a, b = sets["test"]
     np.savez(works[1] / "runs" / "candidates_t0" / "test_set.npz", **{**b, "tokens": np.array(
         [f"x{i:03d}" for i in range(len(b["tokens"]))])})
     with pytest.raises(ValueError, match="test scenes are not those"):
