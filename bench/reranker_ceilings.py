@@ -10,7 +10,11 @@ not a planner: every column here is privileged.
   are the *current* ones (frame 0 of the cache) moved at constant velocity (``cv``; from the first 0.1 s of each
   track), braking from it at 3 m/s^2 (``brake``) or standing still (``static``), red lights frozen, the true map, no
   human filter; the pick is the best candidate of that world, or of the mean / minimum over the three (ties: the
-  head's score) - perfect perception, no prediction of the other agents beyond these hypotheses.
+  head's score) - perfect perception, no prediction of the other agents beyond these hypotheses. The ``path_``
+  worlds move each object by the same speed hypotheses but along the track it really drives (straight on past its
+  end): a perfect forecast of *where* the others go, none of *when* - the ceiling of a lane-following forecast.
+  With ``--lane-worlds`` the ``lane_`` worlds move every moving vehicle and cyclist along the true map's lanes
+  instead (every branch at a fork; :mod:`bench.forecast_worlds`): what a lane-following rule gets from the present.
 - **Privileged columns in the fit** (3 seeds, the default fit of the learning bench otherwise): the sub-scores and
   EPDMS of the cv and static worlds, or of all three (``worlds3``): all of them, the object-based NC and TTC only,
   the map-based DAC, DDC, LK, TLC and EP only, DAC or EP alone; and drivable-area compliance on the true map
@@ -19,13 +23,13 @@ not a planner: every column here is privileged.
   PIE's BEV frame reaches (``tracked_in_frame``: x in [0, bev_radius) ahead, the rest counted as on the road).
 
     python bench/reranker_ceilings.py --work /work/learn16 --label t0
+    python bench/reranker_ceilings.py --work /work/learn16 --worlds-only   # the world picks alone (test scenes)
 
 Prints a table and writes ``bench/results/reranker_ceilings.json``.
 """
 from __future__ import annotations
 
 import argparse
-import copy
 import platform
 import sys
 import time
@@ -36,6 +40,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from bench.forecast_worlds import Brake, frozen_world, lane_world, path_world, route_leads  # noqa: E402
 
 WORLD_KEYS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
               "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
@@ -58,51 +64,61 @@ COLUMN_VARIANTS: Dict[str, Any] = {  # name -> what is appended to the re-ranker
 
 
 WORLDS = {"cv": None, "brake": BRAKE, "static": 0.0}  # name -> deceleration (m/s^2; None: constant velocity)
+# forecasts beyond the straight line: name -> (how the objects move, deceleration, only the route's leads brake).
+# "path": along the track each object really drives (privileged: where the others go is known, when they get
+# there is not - the ceiling of a lane-following forecast); "lane": along the true map's lanes, every branch at a
+# fork (what a lane-following rule forecasts from the present alone; --lane-worlds); "straight": as WORLDS.
+# "typical": the mean of the generator's lead brake (navsim_ext.synthetic.scenario._lead_brake: after U(0.2, 3) s,
+# at U(2.5, 4) m/s^2, down to U(0, 0.4) of its speed) - prior knowledge a learned forecast could take from the logs.
+TYPICAL = Brake(3.25, delay=1.6, floor=0.2)
+FORECASTS = {"path_cv": ("path", None, False), "path_brake": ("path", BRAKE, False),
+             "path_lead_brake": ("path", BRAKE, True), "path_lead_typical": ("path", TYPICAL, True),
+             "lead_brake": ("straight", BRAKE, True), "lead_typical": ("straight", TYPICAL, True),
+             "lane_cv": ("lane", None, False), "lane_brake": ("lane", BRAKE, False),
+             "lane_lead_brake": ("lane", BRAKE, True), "lane_lead_typical": ("lane", TYPICAL, True)}
+# picks by the mean / minimum EPDMS over a set of worlds: name -> worlds
+HEDGES = {"of_3": tuple(WORLDS), "path_3": ("path_cv", "path_brake", "static"), "lead": ("cv", "lead_brake"),
+          "lead_typical": ("cv", "lead_typical"), "path_lead": ("path_cv", "path_lead_brake"),
+          "path_lead_typical": ("path_cv", "path_lead_typical"), "lane_3": ("lane_cv", "lane_brake", "static"),
+          "lane_lead": ("lane_cv", "lane_lead_brake"), "lane_lead_typical": ("lane_cv", "lane_lead_typical")}
 
 
-def frozen_world(cache, deceleration: Optional[float]):
-    """A copy of ``cache`` whose future holds only the objects of frame 0, each moving along its current velocity
-    (from its first 0.1 s) and slowing at ``deceleration`` to a stop (None: never; 0.0 stands for not moving at
-    all), with the red lights of frame 0, scored without the human filter."""
-    world = copy.copy(cache)
-    present0, corners0 = cache.object_present[0], cache.object_corners[0]
-    velocity = np.zeros((len(present0), 2))
-    both = present0 & cache.object_present[1]
-    if deceleration != 0.0:
-        velocity[both] = (cache.object_corners[1][both].mean(axis=1) - corners0[both].mean(axis=1)) / 0.1
-    times = np.arange(cache.num_frames) * 0.1
-    speed = np.linalg.norm(velocity, axis=-1)  # (K,)
-    if deceleration:  # distance travelled: v t - a t^2 / 2 until standstill at t = v / a
-        stop = speed / deceleration
-        held = np.minimum(times[:, None], stop[None])  # (T, K)
-        distance = speed[None] * held - 0.5 * deceleration * held ** 2
-        direction = np.divide(velocity, speed[:, None], out=np.zeros_like(velocity), where=speed[:, None] > 0)
-        shift = distance[..., None] * direction[None]  # (T, K, 2)
-    else:
-        shift = velocity[None] * times[:, None, None]
-    moved = corners0[None] + shift[:, :, None, :]
-    world.object_corners = np.where(present0[None, :, None, None], moved, np.nan)
-    world.object_present = np.repeat(present0[None], cache.num_frames, axis=0)
-    world.red_light_active = np.repeat(cache.red_light_active[:1], cache.num_frames, axis=0)
-    world.scene_type, world._derived = 1, {}
-    return world
+def forecast_world(cache, name: str, api=None):
+    """The :data:`FORECASTS` world ``name`` of ``cache`` (``api``: the map of its log, for the lane worlds)."""
+    how, deceleration, leads_only = FORECASTS[name]
+    braking = route_leads(cache) if leads_only else None
+    if how == "path":
+        return path_world(cache, deceleration, braking)
+    if how == "lane":
+        return lane_world(cache, api, deceleration, braking)
+    return frozen_world(cache, deceleration, braking)
 
 
-def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str, np.ndarray]:
-    """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and ``dac`` (K, 3) raw /
-    tracked / tracked-in-frame compliance on the true map."""
+def _scored(world, candidates: np.ndarray):
+    """(K, 9) :data:`WORLD_KEYS` of every candidate in ``world`` (NaN where undefined) and the scorer's rows."""
+    from navsim_ext.pdm.scorer import pdm_score_batch
+
+    rows = pdm_score_batch(world, candidates)
+    return np.array([[np.nan if row[key] is None else row[key] for key in WORLD_KEYS] for row in rows],
+                    dtype=np.float64), rows
+
+
+def scene_columns(cache, candidates: np.ndarray, bev_radius: float, api=None) -> Dict[str, np.ndarray]:
+    """One scene's privileged columns: one (K, 9) row block per world of :data:`WORLDS` and :data:`FORECASTS`
+    (the lane worlds only when the map ``api`` of the scene's log is given) and ``dac`` (K, 3) raw / tracked /
+    tracked-in-frame compliance on the true map."""
     import shapely
 
     from navsim_ext.common.se2 import relative_to_absolute_poses
     from navsim_ext.pdm.context import CARPARK_AREA, DRIVABLE_AREA, INTERSECTION, ROADBLOCK
     from navsim_ext.pdm.geometry import ego_corners
-    from navsim_ext.pdm.scorer import pdm_score_batch
 
     out = {}
-    for name, deceleration in WORLDS.items():
-        rows = pdm_score_batch(frozen_world(cache, deceleration), candidates)
-        out[name] = np.array([[np.nan if row[key] is None else row[key] for key in WORLD_KEYS] for row in rows],
-                             dtype=np.float64)
+    for name, (how, _, _) in FORECASTS.items():
+        if how != "lane" or api is not None:
+            out[name] = _scored(forecast_world(cache, name, api), candidates)[0]
+    for name, deceleration in WORLDS.items():  # last: the tracked path below is the "static" world's
+        out[name], rows = _scored(frozen_world(cache, deceleration), candidates)
     tracked = np.stack([row["simulated_states"] for row in rows])  # (K, 41, 11) global; objects do not steer
     drivable = shapely.union_all([polygon for polygon, kind in zip(cache.map_polygons, cache.map_types)
                                   if kind in (ROADBLOCK, INTERSECTION, DRIVABLE_AREA, CARPARK_AREA)])
@@ -124,7 +140,29 @@ def scene_columns(cache, candidates: np.ndarray, bev_radius: float) -> Dict[str,
     return out
 
 
-def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radius: float) -> Dict[str, Dict]:
+def log_map_apis(world: Path, log_names) -> Dict[str, Any]:
+    """log name -> the :class:`~navsim_ext.maps.queries.VectorMapAPI` of its map (``<world>/maps``, the map named by
+    the log's first frame, ``<world>/navsim_logs/*/<log>.pkl``), one API per map."""
+    import pickle
+
+    from navsim_ext.maps.queries import VectorMapAPI
+    from navsim_ext.maps.vector_map import read_vector_map
+
+    files = {path.stem: path for path in world.glob("navsim_logs/*/*.pkl")}
+    apis, out = {}, {}
+    for log in sorted(set(log_names)):
+        if log not in files:
+            raise SystemExit(f"{world}/navsim_logs: no log {log} (the lane worlds need the run's world)")
+        with open(files[log], "rb") as handle:
+            name = pickle.load(handle)[0]["map_location"]
+        if name not in apis:
+            apis[name] = VectorMapAPI(read_vector_map(str(world / "maps"), name))
+        out[log] = apis[name]
+    return out
+
+
+def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radius: float,
+                    splits=("train", "test"), lanes: bool = False) -> Dict[str, Dict]:
     from tqdm import tqdm
 
     from navsim_ext.pdm.cache import load_metric_cache
@@ -133,13 +171,18 @@ def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radi
     for root in ("metric_cache_v2", "metric_cache_scorer_train_v2"):
         paths.update({p.parent.name: p for p in (work / "runs" / root).glob("*/*/*/metric_cache.pkl")})
     out = {}
-    for split in ("train", "test"):
+    for split in splits:
         tokens = [str(t) for t in sets[split]["tokens"]]
         missing = [t for t in tokens if t not in paths]
         if missing:
             raise SystemExit(f"{work}/runs: no metric cache for {len(missing)} {split} tokens, e.g. {missing[0]}")
-        parts = [scene_columns(load_metric_cache(paths[t]), sets[split]["candidates"][i], bev_radius)
-                 for i, t in enumerate(tqdm(tokens, desc=f"privileged {split}", unit="scene"))]
+        caches = (load_metric_cache(paths[t]) for t in tokens)
+        parts, maps = [], {}
+        for i, cache in enumerate(tqdm(caches, total=len(tokens), desc=f"privileged {split}", unit="scene")):
+            if lanes and cache.log_name not in maps:
+                maps.update(log_map_apis(work / "world", [cache.log_name]))
+            parts.append(scene_columns(cache, sets[split]["candidates"][i], bev_radius,
+                                       maps.get(cache.log_name) if lanes else None))
         out[split] = {key: np.stack([part[key] for part in parts]) for key in parts[0]}
     return out
 
@@ -164,28 +207,37 @@ def evaluate(args) -> Dict[str, Any]:
 
     from bench.candidate_scorer_variants import scored_sets
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import fit_scorer
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, fit_scorer
 
     checkpoint, sets = scored_sets(args)
     train, test = sets["train"], sets["test"]
     start = time.perf_counter()
-    extra = privileged_sets(Path(args.work), sets, args.bev_radius)
+    splits = ("test",) if args.worlds_only else ("train", "test")
+    extra = privileged_sets(Path(args.work), sets, args.bev_radius, splits, lanes=args.lane_worlds)
     privileged_seconds = round(time.perf_counter() - start, 1)
     rows = np.arange(len(test["epdms"]))
     tokens = [str(t) for t in test["tokens"]]
     head = test["epdms"][rows, test["scores"].argmax(axis=1)]
     rules = {}
-    worlds = {name: extra["test"][name][..., -1] for name in WORLDS}
+    worlds = {name: extra["test"][name][..., -1] for name in (*WORLDS, *FORECASTS) if name in extra["test"]}
     worlds["mean_cv_static"] = 0.5 * (worlds["cv"] + worlds["static"])
-    worlds["mean_of_3"] = np.mean([worlds[name] for name in WORLDS], axis=0)
-    worlds["min_of_3"] = np.min([worlds[name] for name in WORLDS], axis=0)  # the candidate safest in all three
+    for hedge, names in HEDGES.items():
+        if all(name in worlds for name in names):  # mean: the Bayes pick if the worlds were equally likely
+            worlds[f"mean_{hedge}"] = np.mean([worlds[name] for name in names], axis=0)
+            worlds[f"min_{hedge}"] = np.min([worlds[name] for name in names], axis=0)  # the safest in all
+    shown = {"nc": SUBSCORE_NAMES.index("no_at_fault_collisions"), "ep": SUBSCORE_NAMES.index("ego_progress"),
+             "ttc": SUBSCORE_NAMES.index("time_to_collision_within_bound")}
     for name, value in worlds.items():
-        picked = test["epdms"][rows, np.argmax(value + 1e-6 * test["scores"], axis=1)]
+        chosen = np.argmax(value + 1e-6 * test["scores"], axis=1)
+        picked = test["epdms"][rows, chosen]
         rules[name] = {"test_epdms": round(100 * float(picked.mean()), 2),
+                       **{key: round(100 * float(np.nanmean(test["subscores"][rows, chosen, column])), 1)
+                          for key, column in shown.items()},
                        "minus_head": paired_score_difference(dict(zip(tokens, picked)), dict(zip(tokens, head)))}
-        print(f"world {name:26s} pick {rules[name]['test_epdms']:6.2f}", flush=True)
+        print(f"world {name:26s} pick {rules[name]['test_epdms']:6.2f}  NC {rules[name]['nc']:5.1f}  "
+              f"EP {rules[name]['ep']:5.1f}  TTC {rules[name]['ttc']:5.1f}", flush=True)
     fits, first = {}, {}
-    for name, spec in COLUMN_VARIANTS.items():
+    for name, spec in ({} if args.worlds_only else COLUMN_VARIANTS).items():
         started = time.perf_counter()
         x_train, x_test = appended(train["features"], extra["train"], spec), appended(test["features"],
                                                                                       extra["test"], spec)
@@ -224,6 +276,10 @@ def main(argv: List[str] = None) -> int:
     work_folder_arguments(parser)
     parser.add_argument("--bev-radius", type=float, default=32.0, help="how far ahead PIE's BEV frame reaches (m)")
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--lane-worlds", action="store_true",
+                        help="also the lane-following worlds on the true map (reads <work>/world)")
+    parser.add_argument("--worlds-only", action="store_true",
+                        help="only the self-scoring world picks on the test scenes (no fits, no training scenes)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "reranker_ceilings.json"))
     args = parser.parse_args(argv)
     if args.seeds < 1:
