@@ -60,6 +60,9 @@ COLUMN_VARIANTS: Dict[str, Any] = {  # name -> what is appended to the re-ranker
     "+true_map_dac_raw_poses": ("dac", ("raw",)),
     "+true_map_dac_tracked": ("dac", ("tracked",)),
     "+true_map_dac_tracked_in_frame": ("dac", ("tracked_in_frame",)),
+    # the forecast worlds (FORECASTS; the lane ones only with --lane-worlds): a tuple names the worlds side by side
+    "+path_lead_typical_all": (("path_cv", "path_lead_typical"), tuple(range(len(WORLD_KEYS)))),
+    "+lane_lead_typical_all": (("lane_cv", "lane_lead_typical"), tuple(range(len(WORLD_KEYS)))),
 }
 
 
@@ -198,7 +201,8 @@ def appended(features: np.ndarray, extra: Dict[str, np.ndarray], spec) -> np.nda
         names = ("cv", "static") if group == "worlds" else tuple(WORLDS)
         block = np.concatenate([extra[name][..., list(columns)] for name in names], axis=-1)
     else:
-        block = extra[group][..., list(columns)]
+        names = group if isinstance(group, tuple) else (group,)
+        block = np.concatenate([extra[name][..., list(columns)] for name in names], axis=-1)
     return np.concatenate([features, np.nan_to_num(block, nan=1.0).astype(np.float32)], axis=-1)
 
 
@@ -237,7 +241,9 @@ def evaluate(args) -> Dict[str, Any]:
         print(f"world {name:26s} pick {rules[name]['test_epdms']:6.2f}  NC {rules[name]['nc']:5.1f}  "
               f"EP {rules[name]['ep']:5.1f}  TTC {rules[name]['ttc']:5.1f}", flush=True)
     fits, first = {}, {}
-    for name, spec in ({} if args.worlds_only else COLUMN_VARIANTS).items():
+    variants = {name: spec for name, spec in COLUMN_VARIANTS.items()
+                if spec is None or not isinstance(spec[0], tuple) or all(world in extra["test"] for world in spec[0])}
+    for name, spec in ({} if args.worlds_only else variants).items():
         started = time.perf_counter()
         x_train, x_test = appended(train["features"], extra["train"], spec), appended(test["features"],
                                                                                       extra["test"], spec)
