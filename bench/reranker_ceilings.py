@@ -79,11 +79,18 @@ FORECASTS = {"path_cv": ("path", None, False), "path_brake": ("path", BRAKE, Fal
              "lead_brake": ("straight", BRAKE, True), "lead_typical": ("straight", TYPICAL, True),
              "lane_cv": ("lane", None, False), "lane_brake": ("lane", BRAKE, False),
              "lane_lead_brake": ("lane", BRAKE, True), "lane_lead_typical": ("lane", TYPICAL, True)}
-# picks by the mean / minimum EPDMS over a set of worlds: name -> worlds
+# the generator's prior, sampled: the lead drives on (p = 1/2) or brakes after one of these delays (s; the typical
+# deceleration and floor) - the mean over the worlds of "lead_prior" is the Bayes pick for a selector that knows
+# the world's brake statistics and sees everything else of the present
+PRIOR_DELAYS = (0.2, 1.0, 2.0, 3.0)
+FORECASTS.update({f"lead_prior_{delay:g}s": ("straight", Brake(TYPICAL.deceleration, delay, TYPICAL.floor), True)
+                  for delay in PRIOR_DELAYS})
+# picks by the mean / minimum EPDMS over a set of worlds (a world named twice weighs twice): name -> worlds
 HEDGES = {"of_3": tuple(WORLDS), "path_3": ("path_cv", "path_brake", "static"), "lead": ("cv", "lead_brake"),
           "lead_typical": ("cv", "lead_typical"), "path_lead": ("path_cv", "path_lead_brake"),
           "path_lead_typical": ("path_cv", "path_lead_typical"), "lane_3": ("lane_cv", "lane_brake", "static"),
-          "lane_lead": ("lane_cv", "lane_lead_brake"), "lane_lead_typical": ("lane_cv", "lane_lead_typical")}
+          "lane_lead": ("lane_cv", "lane_lead_brake"), "lane_lead_typical": ("lane_cv", "lane_lead_typical"),
+          "lead_prior": ("cv",) * len(PRIOR_DELAYS) + tuple(f"lead_prior_{delay:g}s" for delay in PRIOR_DELAYS)}
 
 
 def forecast_world(cache, name: str, api=None):
@@ -206,6 +213,20 @@ def appended(features: np.ndarray, extra: Dict[str, np.ndarray], spec) -> np.nda
     return np.concatenate([features, np.nan_to_num(block, nan=1.0).astype(np.float32)], axis=-1)
 
 
+def what_if_groups(path: str, tokens: List[str]) -> Dict[str, Any]:
+    """The per-scene file of bench/lead_braking_what_if.py (``<its --work>/what_if_scenes.npz``) aligned to
+    ``tokens``: ``twin_epdms`` (N, K) and ``masks`` of the scenes whose lead brakes / drives on / that have none."""
+    with np.load(path) as saved:
+        index = {str(t): i for i, t in enumerate(saved["tokens"])}
+        missing = [t for t in tokens if t not in index]
+        if missing:
+            raise SystemExit(f"{path}: no what-if rows for {len(missing)} test tokens, e.g. {missing[0]}")
+        order = [index[t] for t in tokens]
+        lead, brakes = saved["lead"][order], saved["brakes"][order]
+        return {"twin_epdms": saved["twin_epdms"][order],
+                "masks": {"lead_brakes": brakes, "lead_drives_on": lead & ~brakes, "no_lead": ~lead}}
+
+
 def evaluate(args) -> Dict[str, Any]:
     import torch
 
@@ -229,6 +250,7 @@ def evaluate(args) -> Dict[str, Any]:
         if all(name in worlds for name in names):  # mean: the Bayes pick if the worlds were equally likely
             worlds[f"mean_{hedge}"] = np.mean([worlds[name] for name in names], axis=0)
             worlds[f"min_{hedge}"] = np.min([worlds[name] for name in names], axis=0)  # the safest in all
+    groups = what_if_groups(args.what_if, tokens) if args.what_if else None
     shown = {"nc": SUBSCORE_NAMES.index("no_at_fault_collisions"), "ep": SUBSCORE_NAMES.index("ego_progress"),
              "ttc": SUBSCORE_NAMES.index("time_to_collision_within_bound")}
     for name, value in worlds.items():
@@ -238,6 +260,12 @@ def evaluate(args) -> Dict[str, Any]:
                        **{key: round(100 * float(np.nanmean(test["subscores"][rows, chosen, column])), 1)
                           for key, column in shown.items()},
                        "minus_head": paired_score_difference(dict(zip(tokens, picked)), dict(zip(tokens, head)))}
+        if groups is not None:  # the pick by the lead's future, and scored in its twin (the other future)
+            twin = groups["twin_epdms"][rows, chosen]
+            rules[name]["by_lead"] = {group: {"scenes": int(mask.sum()),
+                                              "epdms": round(100 * float(picked[mask].mean()), 2),
+                                              "twin_epdms": round(100 * float(twin[mask].mean()), 2)}
+                                      for group, mask in groups["masks"].items() if mask.any()}
         print(f"world {name:26s} pick {rules[name]['test_epdms']:6.2f}  NC {rules[name]['nc']:5.1f}  "
               f"EP {rules[name]['ep']:5.1f}  TTC {rules[name]['ttc']:5.1f}", flush=True)
     fits, first = {}, {}
@@ -284,6 +312,8 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--lane-worlds", action="store_true",
                         help="also the lane-following worlds on the true map (reads <work>/world)")
+    parser.add_argument("--what-if", default=None, help="bench/lead_braking_what_if.py's what_if_scenes.npz of "
+                        "the same candidates: the world picks by the lead's future and in its twin")
     parser.add_argument("--worlds-only", action="store_true",
                         help="only the self-scoring world picks on the test scenes (no fits, no training scenes)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "reranker_ceilings.json"))

@@ -5,6 +5,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests._pdm_helpers import make_scene
 
@@ -153,3 +154,18 @@ def test_a_late_partial_brake_holds_speed_then_slows_to_its_floor():
     np.testing.assert_allclose(got[:, 1], 0.0)
     np.testing.assert_allclose(_travelled(np.array([8.0]), times, 3.0)[:, 0], _travelled(
         np.array([8.0]), times, bench.Brake(3.0))[:, 0])  # a float is a brake from now to a stop
+
+
+def test_what_if_groups_align_the_twin_scores_and_the_lead_groups_to_the_test_tokens(tmp_path):
+    bench = _bench()
+    path = tmp_path / "what_if_scenes.npz"
+    twin = np.arange(6, dtype=np.float64).reshape(3, 2)
+    np.savez(path, tokens=np.array(["a", "b", "c"]), twin_epdms=twin, lead=np.array([True, True, False]),
+             brakes=np.array([True, False, False]))
+    groups = bench.what_if_groups(str(path), ["c", "a", "b"])
+    np.testing.assert_array_equal(groups["twin_epdms"], twin[[2, 0, 1]])
+    assert groups["masks"]["lead_brakes"].tolist() == [False, True, False]
+    assert groups["masks"]["lead_drives_on"].tolist() == [False, False, True]
+    assert groups["masks"]["no_lead"].tolist() == [True, False, False]
+    with pytest.raises(SystemExit, match="zz"):  # a test token without a what-if row is refused, named
+        bench.what_if_groups(str(path), ["a", "zz"])
