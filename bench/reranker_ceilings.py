@@ -15,6 +15,10 @@ not a planner: every column here is privileged.
   end): a perfect forecast of *where* the others go, none of *when* - the ceiling of a lane-following forecast.
   With ``--lane-worlds`` the ``lane_`` worlds move every moving vehicle and cyclist along the true map's lanes
   instead (every branch at a fork; :mod:`bench.forecast_worlds`): what a lane-following rule gets from the present.
+  The ``lead`` worlds brake only the vehicles ahead on the ego's route (now to a stop, the generator's typical
+  brake, or its prior sampled at :data:`PRIOR_DELAYS`); :data:`HEDGES` pick by the mean / minimum over a set of
+  worlds. ``--what-if`` (bench/lead_braking_what_if.py's per-scene file of the same candidates) splits every world
+  pick by the lead's future and scores it in the other one.
 - **Privileged columns in the fit** (3 seeds, the default fit of the learning bench otherwise): the sub-scores and
   EPDMS of the cv and static worlds, or of all three (``worlds3``): all of them, the object-based NC and TTC only,
   the map-based DAC, DDC, LK, TLC and EP only, DAC or EP alone; and drivable-area compliance on the true map
@@ -34,7 +38,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 import numpy as np
 
@@ -300,7 +304,10 @@ def evaluate(args) -> Dict[str, Any]:
             "test_scenes": len(tokens), "seeds": args.seeds, "bev_radius": args.bev_radius,
             "test_head_epdms": round(100 * float(head.mean()), 2),
             "test_oracle_epdms": round(100 * float(test["epdms"].max(axis=1).mean()), 2),
-            "privileged_seconds": privileged_seconds, "world_picks": rules, "fits": fits}
+            "privileged_seconds": privileged_seconds, "what_if": args.what_if,
+            "forecasts": {name: {"moves": how, "brake": None if brake is None else str(brake), "leads_only": leads}
+                          for name, (how, brake, leads) in FORECASTS.items()},
+            "hedges": {name: list(names) for name, names in HEDGES.items()}, "world_picks": rules, "fits": fits}
 
 
 def main(argv: List[str] = None) -> int:
