@@ -8,6 +8,10 @@ perfect perception of the present would pick under each forecast.
 - :func:`lane_world`: along the true map's lanes (every branch at a fork), the same speed hypotheses - what a
   lane-following rule on the map forecasts from the present alone.
 
+Each takes a speed hypothesis (None: constant; 0.0: standing; a deceleration or a :class:`Brake` with a delay and a
+floor) and optionally a (K,) mask of the objects it applies to - :func:`route_leads`, the vehicles ahead on the
+ego's route, for "only the lead brakes"; the others keep their speed.
+
 Every world keeps the red lights of the current frame and is scored without the human filter (scene type
 synthetic). Shapes: T frames at 0.1 s, K objects, box corners FL, RL, RR, FR.
 """
