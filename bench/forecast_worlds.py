@@ -56,6 +56,35 @@ def _deceleration_of(k: int, deceleration: Optional[float], braking: Optional[np
     return deceleration if braking is None or braking[k] else None
 
 
+def _box_headings(corners: np.ndarray) -> np.ndarray:
+    """(...,) heading of (..., 4, 2) FL, RL, RR, FR box corners: from the rear edge's mid point to the front's."""
+    axis = (corners[..., 0, :] + corners[..., 3, :] - corners[..., 1, :] - corners[..., 2, :]) / 2.0
+    return np.arctan2(axis[..., 1], axis[..., 0])
+
+
+def _along(points: np.ndarray, headings: np.ndarray, distance: np.ndarray, box0: np.ndarray,
+           lateral: float = 0.0) -> np.ndarray:
+    """(T, 4, 2) the frame-0 box ``box0`` (4, 2) driven ``distance`` (T,) metres along the polyline ``points``
+    (P, 2) with unwrapped ``headings`` (P,) (straight on along the last one past its end), ``lateral`` metres to its
+    left, turned by the heading change since the polyline's start."""
+    from navsim_ext.maps.geometry import arc_length
+
+    s = arc_length(points)
+    keep = np.concatenate([[True], np.diff(s) > 1e-6])  # np.interp wants increasing arc lengths
+    points, headings, s = points[keep], headings[keep], s[keep]
+    on = np.minimum(distance, s[-1])
+    heading = np.interp(on, s, headings)
+    beyond = (distance - on)[:, None] * np.array([np.cos(headings[-1]), np.sin(headings[-1])])
+    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    centre = (np.stack([np.interp(on, s, points[:, 0]), np.interp(on, s, points[:, 1])], axis=1) + beyond
+              + lateral * normal)
+    turn = heading - headings[0]
+    cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
+    local = box0 - box0.mean(axis=0)
+    return centre[:, None] + np.stack([cos * local[:, 0] - sin * local[:, 1],
+                                       sin * local[:, 0] + cos * local[:, 1]], axis=-1)
+
+
 def frozen_world(cache, deceleration: Optional[float], braking: Optional[np.ndarray] = None):
     """A copy of ``cache`` whose future holds only the objects of frame 0, each moving along its current velocity
     (from its first 0.1 s) and slowing at ``deceleration`` to a stop (None: never; 0.0 stands for not moving at
@@ -89,28 +118,14 @@ def path_world(cache, deceleration: Optional[float], braking: Optional[np.ndarra
     following the track's box headings."""
     world = frozen_world(cache, 0.0)
     times = np.arange(cache.num_frames) * 0.1
-    corners = cache.object_corners
     for k in np.flatnonzero(cache.object_present[0]):
         absent = np.flatnonzero(~cache.object_present[:, k])
         frames = int(absent[0]) if len(absent) else cache.num_frames  # the track's first contiguous run
-        box = corners[:frames, k]  # (F, 4, 2) FL, RL, RR, FR
+        box = cache.object_corners[:frames, k]  # (F, 4, 2)
         centres = box.mean(axis=1)
         speed = np.linalg.norm(centres[1] - centres[0]) / 0.1 if frames > 1 else 0.0
-        axis = (box[:, 0] + box[:, 3] - box[:, 1] - box[:, 2]) / 2.0  # rear-to-front mid points
-        headings = np.unwrap(np.arctan2(axis[:, 1], axis[:, 0]))
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])
-        keep = np.concatenate([[True], np.diff(s) > 1e-6])  # np.interp wants increasing arc lengths
-        s, centres, headings = s[keep], centres[keep], headings[keep]
         d = _travelled(np.array([speed]), times, _deceleration_of(k, deceleration, braking))[:, 0]  # (T,)
-        on = np.minimum(d, s[-1])
-        heading = np.interp(on, s, headings)
-        beyond = (d - on)[:, None] * np.array([np.cos(headings[-1]), np.sin(headings[-1])])
-        centre = np.stack([np.interp(on, s, centres[:, 0]), np.interp(on, s, centres[:, 1])], axis=1) + beyond
-        turn = heading - headings[0]
-        cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
-        local = corners[0, k] - centres[0]  # (4, 2) the frame-0 box about its centre, turned with the heading
-        world.object_corners[:, k] = centre[:, None] + np.stack([cos * local[:, 0] - sin * local[:, 1],
-                                                                 sin * local[:, 0] + cos * local[:, 1]], axis=-1)
+        world.object_corners[:, k] = _along(centres, np.unwrap(_box_headings(box)), d, box[0])
     return world
 
 
@@ -148,7 +163,7 @@ def lane_world(cache, api, deceleration: Optional[float], braking: Optional[np.n
     at a fork one copy of the object per branch (tokens ``<token>#<branch>``), so a candidate must clear them all.
     Pedestrians, static objects and unmatched vehicles keep the frozen world's straight line. ``braking``: as in
     :func:`frozen_world`."""
-    from navsim_ext.maps.geometry import arc_length, headings as polyline_headings, project
+    from navsim_ext.maps.geometry import headings as polyline_headings, project
 
     world = frozen_world(cache, deceleration, braking)
     times = np.arange(cache.num_frames) * 0.1
@@ -158,31 +173,17 @@ def lane_world(cache, api, deceleration: Optional[float], braking: Optional[np.n
     for k in np.flatnonzero(both & np.isin(cache.object_types, (VEHICLE, BICYCLE)) & cache.object_is_agent):
         centre0 = corners0[k].mean(axis=0)
         speed = float(np.linalg.norm(cache.object_corners[1, k].mean(axis=0) - centre0) / 0.1)
-        axis = (corners0[k, 0] + corners0[k, 3] - corners0[k, 1] - corners0[k, 2]) / 2.0
-        h0 = float(np.arctan2(axis[1], axis[0]))
-        lane, cost = api.nearest_lane((centre0[0], centre0[1], h0), radius=max_lateral + 1.0, heading_weight=5.0)
+        pose = (centre0[0], centre0[1], float(_box_headings(corners0[k])))
+        lane, cost = api.nearest_lane(pose, radius=max_lateral + 1.0, heading_weight=5.0)
         if speed < min_speed or lane is None or cost > max_lateral + 5.0 * 0.35:
             continue
         s0, lateral = project(lane.centerline, centre0[None])
         d = _travelled(np.array([speed]), times, _deceleration_of(k, deceleration, braking))[:, 0]  # (T,)
-        local = corners0[k] - centre0
         for b, points in enumerate(_branches(api, lane, float(s0[0]), float(d[-1]) + 1.0, max_branches)):
-            s = arc_length(points)
-            keep = np.concatenate([[True], np.diff(s) > 1e-6])
-            points, s = points[keep], s[keep]
-            if len(s) < 2:
+            points = points[np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])]
+            if len(points) < 2:  # tangents of distinct vertices only: a repeated joint has no direction
                 break
-            h = np.unwrap(polyline_headings(points))
-            on = np.minimum(d, s[-1])
-            heading = np.interp(on, s, h)
-            beyond = (d - on)[:, None] * np.array([np.cos(h[-1]), np.sin(h[-1])])
-            normal = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
-            centre = (np.stack([np.interp(on, s, points[:, 0]), np.interp(on, s, points[:, 1])], axis=1) + beyond
-                      + float(lateral[0]) * normal)
-            turn = heading - h[0]
-            cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
-            box = centre[:, None] + np.stack([cos * local[:, 0] - sin * local[:, 1],
-                                              sin * local[:, 0] + cos * local[:, 1]], axis=-1)  # (T, 4, 2)
+            box = _along(points, np.unwrap(polyline_headings(points)), d, corners0[k], float(lateral[0]))
             box[0] = corners0[k]  # the present stays exactly as perceived
             if b == 0:
                 world.object_corners[:, k] = box
@@ -216,8 +217,7 @@ def route_leads(cache, max_lateral: float = 2.0, max_heading: float = np.pi / 4)
     s_ego, _ = project(line[:, :2], cache.ego_state[None, :2], s_line)
     box = cache.object_corners[0, candidates]  # (M, 4, 2)
     s, lateral = project(line[:, :2], box.mean(axis=1), s_line)
-    axis = (box[:, 0] + box[:, 3] - box[:, 1] - box[:, 2]) / 2.0
-    error = np.arctan2(axis[:, 1], axis[:, 0]) - np.interp(s, s_line, np.unwrap(line[:, 2]))
+    error = _box_headings(box) - np.interp(s, s_line, np.unwrap(line[:, 2]))
     aligned = np.abs((error + np.pi) % (2 * np.pi) - np.pi) < max_heading
     out[candidates] = (np.abs(lateral) < max_lateral) & (s > s_ego[0]) & aligned
     return out

@@ -154,25 +154,28 @@ def scene_columns(cache, candidates: np.ndarray, bev_radius: float, api=None) ->
     return out
 
 
-def log_map_apis(world: Path, log_names) -> Dict[str, Any]:
-    """log name -> the :class:`~navsim_ext.maps.queries.VectorMapAPI` of its map (``<world>/maps``, the map named by
-    the log's first frame, ``<world>/navsim_logs/*/<log>.pkl``), one API per map."""
-    import pickle
+class LogMaps:
+    """log name -> the :class:`~navsim_ext.maps.queries.VectorMapAPI` of its map: the map named by the log's first
+    frame (``<world>/navsim_logs/*/<log>.pkl``), read from ``<world>/maps`` once per map (a few maps serve all logs)."""
 
-    from navsim_ext.maps.queries import VectorMapAPI
-    from navsim_ext.maps.vector_map import read_vector_map
+    def __init__(self, world: Path):
+        self.world = world
+        self._files = {path.stem: path for path in world.glob("navsim_logs/*/*.pkl")}
+        self._apis: Dict[str, Any] = {}
 
-    files = {path.stem: path for path in world.glob("navsim_logs/*/*.pkl")}
-    apis, out = {}, {}
-    for log in sorted(set(log_names)):
-        if log not in files:
-            raise SystemExit(f"{world}/navsim_logs: no log {log} (the lane worlds need the run's world)")
-        with open(files[log], "rb") as handle:
+    def __getitem__(self, log: str):
+        import pickle
+
+        from navsim_ext.maps.queries import VectorMapAPI
+        from navsim_ext.maps.vector_map import read_vector_map
+
+        if log not in self._files:
+            raise SystemExit(f"{self.world}/navsim_logs: no log {log} (the lane worlds need the run's world)")
+        with open(self._files[log], "rb") as handle:
             name = pickle.load(handle)[0]["map_location"]
-        if name not in apis:
-            apis[name] = VectorMapAPI(read_vector_map(str(world / "maps"), name))
-        out[log] = apis[name]
-    return out
+        if name not in self._apis:
+            self._apis[name] = VectorMapAPI(read_vector_map(str(self.world / "maps"), name))
+        return self._apis[name]
 
 
 def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radius: float,
@@ -184,6 +187,7 @@ def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radi
     paths = {}
     for root in ("metric_cache_v2", "metric_cache_scorer_train_v2"):
         paths.update({p.parent.name: p for p in (work / "runs" / root).glob("*/*/*/metric_cache.pkl")})
+    maps = LogMaps(work / "world") if lanes else None  # one file index and one API per map for every split
     out = {}
     for split in splits:
         tokens = [str(t) for t in sets[split]["tokens"]]
@@ -191,12 +195,10 @@ def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radi
         if missing:
             raise SystemExit(f"{work}/runs: no metric cache for {len(missing)} {split} tokens, e.g. {missing[0]}")
         caches = (load_metric_cache(paths[t]) for t in tokens)
-        parts, maps = [], {}
+        parts = []
         for i, cache in enumerate(tqdm(caches, total=len(tokens), desc=f"privileged {split}", unit="scene")):
-            if lanes and cache.log_name not in maps:
-                maps.update(log_map_apis(work / "world", [cache.log_name]))
             parts.append(scene_columns(cache, sets[split]["candidates"][i], bev_radius,
-                                       maps.get(cache.log_name) if lanes else None))
+                                       maps[cache.log_name] if maps is not None else None))
         out[split] = {key: np.stack([part[key] for part in parts]) for key in parts[0]}
     return out
 
