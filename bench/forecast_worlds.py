@@ -6,7 +6,9 @@ perfect perception of the present would pick under each forecast.
 - :func:`path_world` (privileged): along the track each object really drives, with the same speed hypotheses -
   a perfect forecast of where the others go, none of when;
 - :func:`lane_world`: along the true map's lanes (every branch at a fork), the same speed hypotheses - what a
-  lane-following rule on the map forecasts from the present alone.
+  lane-following rule on the map forecasts from the present alone;
+- :func:`perceived_cache`: the cache with its objects replaced by *perceived* ones (boxes and velocities a network
+  predicts in the ego frame): the input of the other three for a selector that scores with its own perception.
 
 Each takes a speed hypothesis (None: constant; 0.0: standing; a deceleration or a :class:`Brake` with a delay and a
 floor) and optionally a (K,) mask of the objects it applies to - :func:`route_leads`, the vehicles ahead on the
@@ -201,15 +203,17 @@ def lane_world(cache, api, deceleration: Optional[float], braking: Optional[np.n
     return world
 
 
-def route_leads(cache, max_lateral: float = 2.0, max_heading: float = np.pi / 4) -> np.ndarray:
+def route_leads(cache, max_lateral: float = 2.0, max_heading: float = np.pi / 4,
+                line: Optional[np.ndarray] = None) -> np.ndarray:
     """(K,) bool: the vehicles and cyclists of frame 0 ahead of the ego on its route - centre within
     ``max_lateral`` m of the route centre line, ahead of the ego's own projection, heading within ``max_heading``
-    of the line's: the objects that may brake in front of it."""
+    of the line's: the objects that may brake in front of it. ``line`` (N, 3) global x, y, heading: another path
+    than the map's route centre line (e.g. the ego's own planned one, for a selector without the map)."""
     from navsim_ext.maps.geometry import arc_length, project
 
     present0 = cache.object_present[0]
     out = np.zeros(len(present0), dtype=bool)
-    line = cache.centerline
+    line = cache.centerline if line is None else line
     candidates = np.flatnonzero(present0 & np.isin(cache.object_types, (VEHICLE, BICYCLE)) & cache.object_is_agent)
     if not len(candidates) or len(line) < 2:
         return out
@@ -221,3 +225,40 @@ def route_leads(cache, max_lateral: float = 2.0, max_heading: float = np.pi / 4)
     aligned = np.abs((error + np.pi) % (2 * np.pi) - np.pi) < max_heading
     out[candidates] = (np.abs(lateral) < max_lateral) & (s > s_ego[0]) & aligned
     return out
+
+
+def perceived_cache(cache, states: np.ndarray, velocities: np.ndarray):
+    """A copy of ``cache`` whose objects are perceived ones instead of the log's: ``states`` (M, 5) x, y, heading,
+    length, width and ``velocities`` (M, 2) m/s, both in the ego rear-axle frame of frame 0 (PIE's agent and dense
+    heads' layout), every one a vehicle agent. Frame 0 holds the boxes, frame 1 the same boxes 0.1 s on at their
+    velocity - all that :func:`frozen_world` / :func:`path_world` / :func:`lane_world` read of a track; later frames
+    are absent, so score one of those worlds, not this cache."""
+    states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
+    velocities = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    if len(states) != len(velocities):
+        raise ValueError(f"perceived_cache: {len(states)} boxes but {len(velocities)} velocities")
+    x0, y0, h0 = cache.ego_state[:3]
+    rotation = np.array([[np.cos(h0), -np.sin(h0)], [np.sin(h0), np.cos(h0)]])
+    centre = states[:, :2] @ rotation.T + np.array([x0, y0])  # (M, 2) global
+    heading = states[:, 2] + h0
+    half_l, half_w = states[:, 3:4] / 2.0, states[:, 4:5] / 2.0
+    local = np.stack([np.hstack([half_l, half_w]), np.hstack([-half_l, half_w]), np.hstack([-half_l, -half_w]),
+                      np.hstack([half_l, -half_w])], axis=1)  # (M, 4, 2) FL, RL, RR, FR
+    cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    corners = centre[:, None] + np.stack([cos * local[..., 0] - sin * local[..., 1],
+                                          sin * local[..., 0] + cos * local[..., 1]], axis=-1)
+    velocity = velocities @ rotation.T  # (M, 2) global
+    m, frames = len(states), cache.num_frames
+    world = copy.copy(cache)
+    world.object_corners = np.full((frames, m, 4, 2), np.nan)
+    world.object_corners[0] = corners
+    world.object_corners[1] = corners + 0.1 * velocity[:, None]
+    world.object_present = np.zeros((frames, m), dtype=bool)
+    world.object_present[:2] = True
+    world.object_tokens = [f"perceived_{i}" for i in range(m)]
+    world.object_types = np.full(m, VEHICLE)
+    world.object_is_agent = np.ones(m, dtype=bool)
+    world.object_first_speed = np.linalg.norm(velocity, axis=-1)
+    world.object_first_seen_us = np.full(m, cache.t0_us, dtype=np.int64)
+    world.collided_track_ids, world._derived = [], {}
+    return world

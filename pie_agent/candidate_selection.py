@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -30,6 +30,8 @@ from pie_agent.candidate_scorer import candidate_features
 from pie_agent.features import PREVIOUS_LIDAR_KEY
 from pie_agent.model.drivable_check import off_drivable_counts
 
+KEPT = "kept/"  # prefix of the kept predictions inside the per-sample parts
+
 
 @dataclass
 class CandidateSet:
@@ -39,6 +41,7 @@ class CandidateSet:
     off_drivable: np.ndarray  # (N, K) footprint points the BEV head calls non-drivable
     features: np.ndarray  # (N, K, F) pie_agent.candidate_scorer.candidate_features (F: one of its LAYOUTS: with
     # the motion LiDAR and / or the ego-history columns: tracked path, history comfort)
+    kept: Dict[str, np.ndarray] = field(default_factory=dict)  # prediction key -> (N, ...): the collectors' ``keep``
 
 
 def _history(features: Dict[str, Any], key: str, comfort: bool) -> Optional[torch.Tensor]:
@@ -66,17 +69,29 @@ def _batch_arrays(pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: to
                                            previous_lidar=previous_lidar, ego_history=ego_history).numpy()}
 
 
+def _kept(pred: Dict[str, Any], keep: Sequence[str], as_batch: Callable[[Any], np.ndarray]) -> Dict[str, np.ndarray]:
+    """The ``keep`` predictions of one sample or batch as (B, ...) arrays under :data:`KEPT` keys."""
+    missing = [key for key in keep if key not in pred]
+    if missing:
+        raise KeyError(f"keep={list(keep)}: the network predicts no {missing} (it has "
+                       f"{sorted(k for k in pred if not k.startswith('feature/'))})")
+    return {KEPT + key: as_batch(pred[key]) for key in keep}
+
+
 def _candidate_set(tokens: Sequence[str], parts: List[Dict[str, np.ndarray]]) -> CandidateSet:
-    return CandidateSet(list(tokens), **{key: np.concatenate([part[key] for part in parts]) for key in parts[0]})
+    arrays = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+    kept = {key[len(KEPT):]: arrays.pop(key) for key in list(arrays) if key.startswith(KEPT)}
+    return CandidateSet(list(tokens), **arrays, kept=kept)
 
 
 def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, progress: bool = True,
-                       comfort: bool = False) -> CandidateSet:
+                       comfort: bool = False, keep: Sequence[str] = ()) -> CandidateSet:
     """Every candidate, score, drivable-check count and scorer feature of ``agent`` (a
     :class:`pie_agent.agent.PIEAgent` with the diffusion head) for each token of a scene ``loader``; the diffusion
     noise is seeded once for the whole pass. With ``motion_lidar_frames_back`` > 0 in the agent's config the
     features include the motion LiDAR ones (the loader must hold that frame's LiDAR); with ``comfort`` the history
-    comfort columns (:mod:`pie_agent.candidate_comfort`) last."""
+    comfort columns (:mod:`pie_agent.candidate_comfort`) last. ``keep``: prediction keys (e.g. the dense head's
+    ``dense_agent_states``) also returned, stacked, in ``CandidateSet.kept`` - the same pass, so the same noise."""
     from tqdm import tqdm
 
     if not agent.config.diffusion_head:
@@ -91,14 +106,16 @@ def collect_candidates(agent, loader, tokens: Sequence[str], seed: int = 0, prog
         parts.append(_batch_arrays(batch, batch["feature/status_feature"], batch["feature/lidar_feature"],
                                    agent.config, batch.get(f"feature/{PREVIOUS_LIDAR_KEY}"),
                                    _history(batch, f"feature/{EGO_HISTORY_KEY}", comfort)))
+        parts[-1].update(_kept(pred, keep, lambda value: value[None]))
     return _candidate_set(tokens, parts)
 
 
 @torch.no_grad()
 def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, progress: bool = True,
-                       comfort: bool = False) -> CandidateSet:
+                       comfort: bool = False, keep: Sequence[str] = ()) -> CandidateSet:
     """The same from a feature cache (:class:`navsim_ext.training.dataset.CacheOnlyDataset`: ``tokens`` and
-    (features, targets) items), in batches: no sensor decoding, for the thousands of training scenes."""
+    (features, targets) items), in batches: no sensor decoding, for the thousands of training scenes; ``keep`` as
+    in :func:`collect_candidates`."""
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
@@ -117,9 +134,11 @@ def collect_from_cache(model, dataset, batch_size: int = 16, seed: int = 0, prog
                 raise KeyError(f"collect_from_cache: motion_lidar_frames_back="
                                f"{model.config.motion_lidar_frames_back} and the cache has no {PREVIOUS_LIDAR_KEY!r} "
                                "(build it with the same motion_lidar_frames_back)")
-            parts.append(_batch_arrays(model(features), features["status_feature"], features["lidar_feature"],
+            pred = model(features)
+            parts.append(_batch_arrays(pred, features["status_feature"], features["lidar_feature"],
                                        model.config, features.get(PREVIOUS_LIDAR_KEY),
                                        _history(features, EGO_HISTORY_KEY, comfort)))
+            parts[-1].update(_kept(pred, keep, lambda value: value.float().cpu().numpy()))
     finally:
         model.train(was_training)
     return _candidate_set(dataset.tokens, parts)

@@ -92,8 +92,12 @@ def test_collect_candidates_of_a_tiny_agent(monkeypatch):
     assert found.candidates.shape == (2, k, p, 3) and found.scores.shape == (2, k)
     assert found.off_drivable.shape == (2, k) and (0 <= found.off_drivable).all()
     assert (found.off_drivable <= 5 * p).all()
-    again = collect_candidates(agent, loader, loader.tokens[:2], progress=False)
-    assert np.array_equal(again.candidates, found.candidates)  # seeded noise
+    again = collect_candidates(agent, loader, loader.tokens[:2], progress=False, keep=("agent_states", "agent_labels"))
+    assert np.array_equal(again.candidates, found.candidates)  # seeded noise, and keeping predictions changes nothing
+    assert again.kept["agent_states"].shape == (2, agent.config.num_bounding_boxes, 5) and found.kept == {}
+    assert again.kept["agent_labels"].shape == (2, agent.config.num_bounding_boxes)
+    with pytest.raises(KeyError, match="predicts no \\['dense_agent_states'\\]"):
+        collect_candidates(agent, loader, loader.tokens[:1], progress=False, keep=("dense_agent_states",))
     with pytest.raises(ValueError, match="no candidates"):
         collect_candidates(PIEAgent(config={**TINY, "diffusion_head": False}), loader, loader.tokens[:1])
     # with the ego history: the same features, the tracked path's columns, then the exact HC checks of each
@@ -144,7 +148,9 @@ def test_collect_from_cache_batches_like_the_scene_path():
     assert model.training  # restored
     assert found.tokens == ["a", "b", "c"] and found.candidates.shape == (3, config.num_anchors, config.num_poses, 3)
     assert found.features.shape == (3, config.num_anchors, len(FEATURE_NAMES)) and np.isfinite(found.features).all()
-    assert np.array_equal(collect_from_cache(model, data, batch_size=2, progress=False).scores, found.scores)
+    again = collect_from_cache(model, data, batch_size=2, progress=False, keep=("agent_states",))
+    assert np.array_equal(again.scores, found.scores)
+    assert again.kept["agent_states"].shape == (3, config.num_bounding_boxes, 5)  # both batches, stacked
     with pytest.raises(ValueError, match="empty"):
         collect_from_cache(model, _CachedSamples(config, []), progress=False)
     with pytest.raises(KeyError, match="ego_history_feature"):  # a cache written before the history feature

@@ -1,0 +1,320 @@
+"""Self-scoring with PIE's own perception: every candidate scored by our PDM scorer in a world built from the
+objects PIE *predicts* (its dense vehicle head's boxes and velocities, or the paper's agent head), beside the same
+rule on the true current objects, on an existing ``bench/learning.py --candidate-oracle`` work folder.
+
+bench/reranker_ceilings.py measured the rule with perfect perception of the present: the mean EPDMS of two worlds,
+the objects at constant velocity (``cv``) and the route's leads braking to a stop (``lead_brake``), picks 89.4 where
+the learned re-ranker picks 82.1 (session 22). This script asks what that rule keeps when the objects are PIE's:
+
+- ``perceived``: PIE's confident boxes (sigmoid(logit) >= ``--threshold``) with their predicted velocities, the
+  true map (DAC, DDC, TLC, LK, EP, and the route whose leads brake): the price of PIE's object perception alone;
+- ``perceived_own_path``: the same, the leads taken along the head's own pick instead of the map's route;
+- ``true`` / ``true_vehicles``: the log's current objects (all / only vehicles, PIE's dense head's one class): the
+  rule's ceiling and what a vehicles-only perception could reach;
+- ``learned_nc_gate_<world>`` / ``head_nc_gate_<world>``: the learned re-ranker (PIE's BEV and box columns, no map)
+  or the head, choosing first among the candidates without an at-fault collision in both worlds - the worlds only
+  veto, the map-free scorers rank; the ``perceived`` gates use the map only through the scorer's at-fault rules
+  and (``perceived``) the route of the leads.
+
+Every pick is scored by the candidate's real EPDMS (the learning bench's scored candidates), paired against the
+head and the learned re-ranker, and split by whether the scene has a route lead among the log's current objects.
+PIE's predictions come from one seeded pass over the test scenes that must reproduce the scored candidates
+(checked), kept as ``<work>/runs/candidates_<label>/perception.npz``.
+
+``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns (all nine, or NC and TTC
+only: the map-free part), on the training scenes' own perception (PIE trained on those scenes, so it sees them
+better than the test scenes: the fit may trust the columns too much).
+
+    python bench/self_scoring.py --work /work/learn25 --fit-seeds 3 --out bench/results/self_scoring.json
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.forecast_worlds import VEHICLE, frozen_world, perceived_cache, route_leads  # noqa: E402
+from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored  # noqa: E402
+
+HEADS = {"dense": "dense_", "query": ""}  # --boxes -> prediction key prefix
+KEYS = ("agent_states", "agent_labels", "agent_velocities")
+NC, EPDMS = WORLD_KEYS.index("no_at_fault_collisions"), WORLD_KEYS.index("pdm_score")
+SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles")  # whose objects a world holds
+OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyond its 4 s still counts
+
+
+def _agent(work: Path, label: str, checkpoint: str, preset: str):
+    from pie_agent.agent import PIEAgent, stored_config
+
+    config = stored_config(checkpoint) or {"preset": preset}
+    config.update(anchor_path=str(work / "runs" / "anchors.npz"), inference_start_timestep=int(label.lstrip("t")))
+    agent = PIEAgent(config=config, checkpoint_path=checkpoint)
+    agent.initialize()
+    return agent
+
+
+def _seeded_pass(agent, work: Path, split: str, tokens: List[str]):
+    """The candidate step's own pass over ``tokens`` (test: a scene loader; train: the feature cache, in batches),
+    keeping every head's boxes, logits and velocities."""
+    from hydra.utils import instantiate
+
+    from navsim_ext.compat import SceneLoader
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from pie_agent.candidate_selection import collect_candidates, collect_from_cache
+    from pie_agent.cli.fit_candidate_scorer import _TokenSubset
+    from pie_agent.pipeline import TRAINED, split_filter
+
+    keep = [prefix + key for prefix in HEADS.values() for key in KEYS
+            if prefix != "dense_" or agent.config.dense_agent_head]
+    if split == "train":
+        cache = CacheOnlyDataset(work / "runs" / f"cache_{TRAINED['pie']}", agent.get_feature_builders(), [],
+                                 show_progress=False)
+        return collect_from_cache(agent.model, _TokenSubset(cache, tokens), seed=0, keep=keep)
+    world = work / "world"
+    loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
+                         instantiate(split_filter(world, "test")), sensor_config=agent.get_sensor_config())
+    return collect_candidates(agent, loader, tokens, seed=0, keep=keep)
+
+
+def perception(work: Path, label: str, checkpoint: str, preset: str, scored: Dict[str, np.ndarray],
+               split: str = "test") -> Dict:
+    """PIE's box / label / velocity predictions of every head it has, for the tokens of the ``split``'s scored set
+    in order: read from ``<its folder>/perception.npz`` or made by one seeded pass that must reproduce
+    ``scored['candidates']`` (else SystemExit)."""
+    folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
+    path = folder / "perception.npz"
+    tokens = [str(t) for t in scored["tokens"]]
+    if path.is_file():
+        with np.load(path) as saved:
+            if [str(t) for t in saved["tokens"]] == tokens:
+                return {key: saved[key] for key in saved.files if key != "tokens"}
+        raise SystemExit(f"{path}: its tokens are not those of the scored {split} set (delete it to recompute)")
+    found = _seeded_pass(_agent(work, label, checkpoint, preset), work, split, tokens)
+    if not np.allclose(found.candidates, scored["candidates"], atol=1e-4):
+        raise SystemExit(f"{checkpoint}: the candidates of a seeded pass differ from the scored {split} set in "
+                         f"{folder}: not the checkpoint (or inference) that folder was scored with")
+    np.savez(path, tokens=np.asarray(tokens), **found.kept)
+    return found.kept
+
+
+def detections(kept: Dict[str, np.ndarray], i: int, prefix: str, threshold: float):
+    """Scene ``i``'s confident boxes (M, 5) and velocities (M, 2), ego frame."""
+    logits = kept[f"{prefix}agent_labels"][i]
+    keep = 1.0 / (1.0 + np.exp(-logits)) >= threshold
+    return kept[f"{prefix}agent_states"][i][keep], kept[f"{prefix}agent_velocities"][i][keep]
+
+
+def own_path_line(cache, poses: np.ndarray) -> np.ndarray:
+    """(N, 3) global x, y, heading: the ego pose, the ``poses`` (P, 3, ego frame) of one candidate, then
+    :data:`OWN_PATH_REACH` m straight on along its last heading (along the ego's when it barely moves)."""
+    from navsim_ext.common.se2 import relative_to_absolute_poses
+
+    path = np.vstack([cache.ego_state[None, :3], relative_to_absolute_poses(cache.ego_state[:3], poses)])
+    steps = np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)
+    if steps.sum() < 1.0:
+        path = path[:1]
+    end = path[-1]
+    far = end + np.array([OWN_PATH_REACH * np.cos(end[2]), OWN_PATH_REACH * np.sin(end[2]), 0.0])
+    line = np.vstack([path, far])
+    return line[np.concatenate([[True], np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1) > 1e-3])]
+
+
+def only_vehicles(cache):
+    """``cache`` with the tracks that are not vehicle agents dropped (what a vehicles-only perception could see)."""
+    import copy
+
+    keep = (cache.object_types == VEHICLE) & cache.object_is_agent
+    world = copy.copy(cache)
+    world.object_corners, world.object_present = cache.object_corners[:, keep], cache.object_present[:, keep]
+    world.object_tokens = [token for token, kept in zip(cache.object_tokens, keep) if kept]
+    for name in ("object_types", "object_is_agent", "object_first_speed", "object_first_seen_us"):
+        setattr(world, name, getattr(cache, name)[keep])
+    world._derived = {}
+    return world
+
+
+def scene_worlds(cache, candidates: np.ndarray, head: int, states: np.ndarray, velocities: np.ndarray,
+                 sources=SOURCES) -> Dict[str, np.ndarray]:
+    """One scene's (K, 9) :data:`WORLD_KEYS` rows of every candidate per world ``<source>_<cv|lead_brake>`` of the
+    object ``sources`` (:data:`SOURCES`); ``head``: the head's pick, whose path the own-path leads follow."""
+    perceived = perceived_cache(cache, states, velocities)
+    objects = {"perceived": (perceived, None), "true": (cache, None), "true_vehicles": (only_vehicles(cache), None),
+               "perceived_own_path": (perceived, own_path_line(cache, candidates[head]))}
+    out = {}
+    for name in sources:
+        world, line = objects[name]
+        cv = "perceived_cv" if name == "perceived_own_path" else f"{name}_cv"  # the same objects, the same world
+        out[f"{name}_cv"] = out[cv] if cv in out else _scored(frozen_world(world, None), candidates)[0]
+        out[f"{name}_lead_brake"] = _scored(frozen_world(world, BRAKE, route_leads(world, line=line)), candidates)[0]
+    return out
+
+
+def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray],
+                     prefix: str, threshold: float, n: int, sources=SOURCES, desc: str = "self-scoring"):
+    """:func:`scene_worlds` of the first ``n`` scenes of a scored set, stacked (N, K, 9) per world, and per scene
+    the detections, true vehicles and whether a route lead exists / is perceived."""
+    from tqdm import tqdm
+
+    from navsim_ext.pdm.cache import load_metric_cache
+
+    paths = {p.parent.name: p for p in (work / "runs" / cache_root).glob("*/*/*/metric_cache.pkl")}
+    tokens = [str(t) for t in scored["tokens"][:n]]
+    missing = [t for t in tokens if t not in paths]
+    if missing:
+        raise SystemExit(f"{work}/runs/{cache_root}: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    parts, counts = [], {"detected": [], "true_vehicles": [], "leads": [], "found": []}
+    for i, token in enumerate(tqdm(tokens, desc=desc, unit="scene")):
+        cache = load_metric_cache(paths[token])
+        states, velocities = detections(kept, i, prefix, threshold)
+        parts.append(scene_worlds(cache, scored["candidates"][i], int(scored["scores"][i].argmax()), states,
+                                  velocities, sources))
+        counts["detected"].append(len(states))
+        counts["true_vehicles"].append(int((cache.object_present[0] & (cache.object_types == VEHICLE)
+                                            & cache.object_is_agent).sum()))
+        counts["leads"].append(bool(route_leads(cache).any()))
+        counts["found"].append(bool(route_leads(perceived_cache(cache, states, velocities)).any()))
+    return {key: np.stack([part[key] for part in parts]) for key in parts[0]}, \
+        {key: np.array(value) for key, value in counts.items()}
+
+
+def fits_with_worlds(args, work: Path, checkpoint: str, sets: Dict, test_worlds: Dict[str, np.ndarray],
+                     n: int) -> Dict[str, Any]:
+    """The re-ranker refitted with the perceived worlds' rows as columns (``--fit-seeds`` seeds; PIE's perception of
+    the training scenes, which it trained on, beside that of the test scenes): mean test EPDMS per variant."""
+    import torch
+
+    from bench.reranker_ceilings import OBJECTS, appended
+    from navsim_ext.evaluation.compare import paired_score_difference
+    from pie_agent.candidate_scorer import fit_scorer
+
+    train, test = sets["train"], sets["test"]
+    m = len(train["epdms"]) if not args.scenes else min(args.scenes, len(train["epdms"]))
+    train = {key: value[:m] for key, value in train.items()}
+    kept = perception(work, args.label, checkpoint, args.preset, sets["train"], "train")
+    train_worlds, _ = all_scene_worlds(work, "metric_cache_scorer_train_v2", train, kept, HEADS[args.boxes],
+                                       args.threshold, m, ("perceived",), desc="self-scoring (fit scenes)")
+    both = ("perceived_cv", "perceived_lead_brake")
+    variants = {"default": None, "+perceived_worlds_all": (both, tuple(range(len(WORLD_KEYS)))),
+                "+perceived_worlds_nc_ttc": (both, OBJECTS)}
+    rows, tokens = np.arange(n), [str(t) for t in test["tokens"][:n]]
+    out, first = {}, {}
+    for name, spec in variants.items():
+        x_train = appended(train["features"], train_worlds, spec)
+        x_test = appended(test["features"][:n], test_worlds, spec)
+        picked = []
+        for seed in range(args.fit_seeds):
+            scorer = fit_scorer(x_train, train["epdms"], seed=seed).scorer.eval()
+            with torch.no_grad():
+                chosen = scorer(torch.from_numpy(x_test)).argmax(dim=-1).numpy()
+            picked.append(test["epdms"][:n][rows, chosen])
+        first[name] = picked[0]
+        out[name] = {"columns_added": int(x_test.shape[-1] - test["features"].shape[-1]),
+                     "test_epdms_mean": round(100 * float(np.mean([p.mean() for p in picked])), 2),
+                     "test_epdms_per_seed": [round(100 * float(p.mean()), 2) for p in picked]}
+        if name != "default":
+            out[name]["minus_default_seed0"] = paired_score_difference(dict(zip(tokens, first[name])),
+                                                                       dict(zip(tokens, first["default"])))
+        print(f"fit {name:28s} {out[name]['test_epdms_mean']:6.2f}  {out[name]['test_epdms_per_seed']}", flush=True)
+    return {"train_scenes": m, "variants": out}
+
+
+def picks(worlds: Dict[str, np.ndarray], scores: np.ndarray, learned: np.ndarray) -> Dict[str, np.ndarray]:
+    """(N,) chosen candidate per rule from the stacked world rows (N, K, 9), head ``scores`` and ``learned``
+    re-ranker scores (N, K): the mean-of-two-worlds pick and the no-collision gates of each object source."""
+    out = {}
+    for name in ("perceived", "perceived_own_path", "true", "true_vehicles"):
+        cv, lead = worlds[f"{name}_cv"], worlds[f"{name}_lead_brake"]
+        mean = 0.5 * (np.nan_to_num(cv[..., EPDMS]) + np.nan_to_num(lead[..., EPDMS]))
+        out[f"{name}_rule"] = np.argmax(mean + 1e-6 * scores, axis=1)  # ties: the head's score
+        safe = (np.nan_to_num(cv[..., NC], nan=1.0) >= 1.0) & (np.nan_to_num(lead[..., NC], nan=1.0) >= 1.0)
+        safe |= ~safe.any(axis=1, keepdims=True)  # no safe candidate: the gate lets every one through
+        for ranker, value in (("learned", learned), ("head", scores)):
+            out[f"{ranker}_nc_gate_{name}"] = np.argmax(np.where(safe, value, -np.inf), axis=1)
+    return out
+
+
+def evaluate(args) -> Dict[str, Any]:
+    import torch
+
+    from bench.candidate_scorer_variants import scored_sets
+    from navsim_ext.evaluation.compare import paired_score_difference
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, load_scorer
+
+    checkpoint, sets = scored_sets(args)
+    test, work = sets["test"], Path(args.work)
+    n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
+    kept = perception(work, args.label, checkpoint, args.preset, test)
+    prefix = HEADS[args.boxes]
+    if f"{prefix}agent_states" not in kept:
+        raise SystemExit(f"{checkpoint}: no {args.boxes} head's boxes (dense_agent_head=false?): use --boxes query")
+    scorer_path = work / "runs" / f"candidates_{args.label}_train" / "candidate_scorer.pt"
+    with torch.no_grad():
+        learned = load_scorer(scorer_path).eval()(torch.as_tensor(test["features"][:n], dtype=torch.float32)).numpy()
+    started = time.perf_counter()
+    worlds, counts = all_scene_worlds(work, "metric_cache_v2", test, kept, prefix, args.threshold, n)
+    seconds = round(time.perf_counter() - started, 1)
+    tokens = [str(t) for t in test["tokens"][:n]]
+    rows, scores, epdms = np.arange(n), test["scores"][:n], test["epdms"][:n]
+    chosen = {"head": scores.argmax(axis=1), "learned": learned.argmax(axis=1), "oracle": epdms.argmax(axis=1),
+              **picks(worlds, scores, learned)}
+    shown = {key: SUBSCORE_NAMES.index(name) for key, name in (
+        ("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"), ("ep", "ego_progress"),
+        ("ttc", "time_to_collision_within_bound"))}
+    picked = {name: epdms[rows, index] for name, index in chosen.items()}
+    leads, found = counts["leads"], counts["found"]
+    report = {}
+    for name, index in chosen.items():
+        report[name] = {"test_epdms": round(100 * float(picked[name].mean()), 2),
+                        **{key: round(100 * float(np.nanmean(test["subscores"][:n][rows, index, column])), 1)
+                           for key, column in shown.items()},
+                        "by_route_lead": {group: round(100 * float(picked[name][mask].mean()), 2)
+                                          for group, mask in (("lead", leads), ("no_lead", ~leads)) if mask.any()}}
+        for base in ("head", "learned"):
+            if name not in ("head", base):
+                report[name][f"minus_{base}"] = paired_score_difference(dict(zip(tokens, picked[name])),
+                                                                        dict(zip(tokens, picked[base])))
+        print(f"{name:34s} {report[name]['test_epdms']:6.2f}  NC {report[name]['nc']:5.1f}  "
+              f"DAC {report[name]['dac']:5.1f}  EP {report[name]['ep']:5.1f}", flush=True)
+    return {"benchmark": "self_scoring", "machine": {"python": platform.python_version(),
+                                                     "processor": platform.processor(), "torch_threads": args.threads},
+            "work": str(args.work), "label": args.label, "checkpoint": checkpoint, "boxes": args.boxes,
+            "threshold": args.threshold, "test_scenes": n, "lead_brake": BRAKE, "scoring_seconds": seconds,
+            "perception": {"detected_per_scene": round(float(np.mean(counts["detected"])), 2),
+                           "true_vehicles_per_scene": round(float(np.mean(counts["true_vehicles"])), 2),
+                           "scenes_with_route_lead": int(leads.sum()),
+                           "route_lead_found": int((leads & found).sum()),
+                           "route_lead_invented": int((~leads & found).sum())},
+            "test_head_epdms": report["head"]["test_epdms"], "test_oracle_epdms": report["oracle"]["test_epdms"],
+            "picks": report, "fits": fits_with_worlds(args, work, checkpoint, sets, worlds, n) if args.fit_seeds else {}}
+
+
+def main(argv: List[str] = None) -> int:
+    from bench.candidate_scorer_variants import work_folder_arguments, write_result
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    work_folder_arguments(parser)
+    parser.add_argument("--boxes", choices=tuple(HEADS), default="dense",
+                        help="whose boxes: the dense vehicle head (PIEConfig.dense_agent_head) or the agent head")
+    parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
+    parser.add_argument("--scenes", type=int, default=0, help="only the first N test scenes (0: all)")
+    parser.add_argument("--fit-seeds", type=int, default=0, help="> 0: also refit the re-ranker with the perceived "
+                        "worlds as columns on the training scenes (their perception too), this many seeds")
+    parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "self_scoring.json"))
+    args = parser.parse_args(argv)
+    if not 0.0 < args.threshold < 1.0 or args.scenes < 0 or args.fit_seeds < 0:
+        raise SystemExit(f"--threshold {args.threshold} must be in (0, 1), --scenes {args.scenes} and --fit-seeds "
+                         f"{args.fit_seeds} >= 0")
+    write_result(evaluate(args), args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,192 @@
+"""bench/self_scoring.py and forecast_worlds.perceived_cache: worlds built from perceived boxes, on hand-built scenes."""
+from __future__ import annotations
+
+import copy
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests._pdm_helpers import make_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("self_scoring", ROOT / "bench" / "self_scoring.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _relative(cache, k: int):
+    """Object ``k``'s frame-0 box and velocity (from its first 0.1 s) in the ego frame: what a perfect head says."""
+    x0, y0, h0 = cache.ego_state[:3]
+    back = np.array([[np.cos(h0), np.sin(h0)], [-np.sin(h0), np.cos(h0)]])
+    box0, box1 = cache.object_corners[0, k], cache.object_corners[1, k]
+    front = (box0[0] + box0[3] - box0[1] - box0[2]) / 2.0
+    state = np.r_[back @ (box0.mean(axis=0) - [x0, y0]), np.arctan2(front[1], front[0]) - h0,
+                  np.linalg.norm(box0[0] - box0[1]), np.linalg.norm(box0[0] - box0[3])]
+    return state, back @ ((box1.mean(axis=0) - box0.mean(axis=0)) / 0.1)
+
+
+def _rotated_scene(objects):
+    """make_scene's lanes and objects seen from an ego at (5, 2) heading 0.3 rad (the scorer only reads the
+    cache's ego_state for the frame, so the rotation is exercised without moving the map)."""
+    cache = make_scene(objects)
+    cache = copy.copy(cache)
+    cache.ego_state = cache.ego_state.copy()
+    cache.ego_state[:3] = (5.0, 2.0, 0.3)
+    return cache
+
+
+def test_perfect_perception_rebuilds_the_current_objects_and_their_constant_velocity_world():
+    from bench.forecast_worlds import frozen_world, perceived_cache
+
+    t = np.arange(41) * 0.1
+    lead = {"xs": 20.0 + 8.0 * t, "ys": 6.0 * t, "heading": np.arctan2(6.0, 8.0), "speed": 10.0}
+    cache = _rotated_scene([lead, {"x": 40.0, "y": -3.0, "heading": 2.0, "length": 5.0, "width": 2.2}])
+    states, velocities = zip(*(_relative(cache, k) for k in range(2)))
+    perceived = perceived_cache(cache, np.array(states), np.array(velocities))
+    np.testing.assert_allclose(perceived.object_corners[:2], cache.object_corners[:2], atol=1e-9)
+    assert perceived.object_present[:2].all() and not perceived.object_present[2:].any()
+    assert perceived.object_tokens == ["perceived_0", "perceived_1"] and perceived.object_types.tolist() == [0, 0]
+    np.testing.assert_allclose(perceived.object_first_speed, [10.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(frozen_world(perceived, None).object_corners, frozen_world(cache, None).object_corners,
+                               atol=1e-9)
+    assert cache.object_tokens == ["obj0", "obj1"]  # the original is untouched
+    empty = perceived_cache(cache, np.zeros((0, 5)), np.zeros((0, 2)))
+    assert empty.object_corners.shape == (41, 0, 4, 2) and frozen_world(empty, 3.0).object_present.shape == (41, 0)
+    with pytest.raises(ValueError, match="2 boxes but 1 velocities"):
+        perceived_cache(cache, np.array(states), np.array(velocities[:1]))
+
+
+def _ramming_scene():
+    """A lead 20 m ahead at 8 m/s and a parked cone-free road; candidates: keep 8 m/s (safe), 15 m/s (hits it)."""
+    t = np.arange(41) * 0.1
+    cache = make_scene([{"xs": 20.0 + 8.0 * t, "ys": np.zeros(41), "speed": 8.0}], ego_speed=8.0)
+    times = 0.5 * np.arange(1, 9)
+    follow = np.stack([8.0 * times, 0 * times, 0 * times], axis=1)
+    ram = np.stack([15.0 * times, 0 * times, 0 * times], axis=1)
+    return cache, np.stack([follow, ram])
+
+
+def test_scene_worlds_see_what_is_perceived_and_nothing_else():
+    bench = _bench()
+    cache, candidates = _ramming_scene()
+    state, velocity = _relative(cache, 0)
+    seen = bench.scene_worlds(cache, candidates, 0, state[None], velocity[None])
+    assert set(seen) == {f"{objects}_{world}" for objects in ("perceived", "perceived_own_path", "true",
+                                                               "true_vehicles") for world in ("cv", "lead_brake")}
+    for name in ("perceived", "perceived_own_path", "true_vehicles"):  # one vehicle, seen exactly
+        for world in ("cv", "lead_brake"):
+            np.testing.assert_allclose(seen[f"{name}_{world}"], seen[f"true_{world}"], atol=1e-9)
+    nc = bench.NC
+    assert seen["true_cv"][:, nc].tolist() == [1.0, 0.0]  # the fast candidate runs into the lead
+    assert seen["true_lead_brake"][0, nc] == 0.0  # a lead that stops catches even the follower
+    blind = bench.scene_worlds(cache, candidates, 0, np.zeros((0, 5)), np.zeros((0, 2)))
+    assert blind["perceived_cv"][:, nc].tolist() == [1.0, 1.0]  # missed: nothing to hit
+    np.testing.assert_allclose(blind["true_cv"], seen["true_cv"])
+
+
+def test_own_path_leads_follow_the_ego_plan_even_when_it_stands_still():
+    bench = _bench()
+    from bench.forecast_worlds import route_leads
+
+    cache = make_scene([{"x": 30.0, "y": 0.2}, {"x": 30.0, "y": 6.0}, {"x": 55.0, "y": 0.0}], ego_speed=0.0)
+    still = np.zeros((8, 3))
+    line = bench.own_path_line(cache, still)
+    np.testing.assert_allclose(line[[0, -1], :2], [[0.0, 0.0], [bench.OWN_PATH_REACH, 0.0]], atol=1e-9)
+    assert route_leads(cache, line=line).tolist() == [True, False, True]
+    times = 0.5 * np.arange(1, 9)  # a plan swerving 5 m left: the car in the left lane is now its lead
+    left = np.stack([6.0 * times, 5.0 * np.minimum(times / 2.0, 1.0), 0 * times], axis=1)
+    assert route_leads(cache, line=bench.own_path_line(cache, left)).tolist()[:2] == [False, True]
+
+
+def test_picks_rank_by_the_mean_world_and_gate_on_collisions_in_either():
+    bench = _bench()
+    k, rows = 3, len(bench.WORLD_KEYS)
+    cv, lead = np.ones((1, k, rows)), np.ones((1, k, rows))
+    cv[0, :, bench.EPDMS], lead[0, :, bench.EPDMS] = [0.9, 0.8, 0.2], [0.1, 0.6, 0.9]
+    lead[0, 0, bench.NC] = 0.0  # the first collides only when the lead brakes
+    worlds = {f"{name}_{world}": value for name in ("perceived", "perceived_own_path", "true", "true_vehicles")
+              for world, value in (("cv", cv), ("lead_brake", lead))}
+    scores, learned = np.array([[0.5, 0.2, 0.3]]), np.array([[3.0, 1.0, 2.0]])
+    chosen = bench.picks(worlds, scores, learned)
+    assert chosen["perceived_rule"].tolist() == [1]  # mean 0.5 / 0.7 / 0.55
+    assert chosen["learned_nc_gate_true"].tolist() == [2] and chosen["head_nc_gate_true"].tolist() == [2]
+    cv[0, :, bench.NC] = 0.0  # nothing is safe: the gate passes every candidate
+    chosen = bench.picks(worlds, scores, learned)
+    assert chosen["learned_nc_gate_perceived"].tolist() == [0] and chosen["head_nc_gate_perceived"].tolist() == [0]
+
+
+def test_detections_keep_the_confident_boxes_and_perception_refuses_another_token_list(tmp_path):
+    bench = _bench()
+    kept = {"dense_agent_states": np.arange(20.0).reshape(1, 4, 5), "dense_agent_labels": np.array([[2.0, -2.0, 0.1,
+                                                                                                     -30.0]]),
+            "dense_agent_velocities": np.ones((1, 4, 2))}
+    states, velocities = bench.detections(kept, 0, "dense_", 0.5)
+    np.testing.assert_array_equal(states, kept["dense_agent_states"][0, [0, 2]])
+    assert velocities.shape == (2, 2)
+    folder = tmp_path / "runs" / "candidates_t0"
+    folder.mkdir(parents=True)
+    np.savez(folder / "perception.npz", tokens=np.asarray(["a", "b"]), **kept)
+    test = {"tokens": np.asarray(["a", "b"]), "candidates": np.zeros((2, 1, 8, 3))}
+    assert set(bench.perception(tmp_path, "t0", "unused.ckpt", "small", test)) == set(kept)
+    with pytest.raises(SystemExit, match="perception.npz: its tokens are not those"):
+        bench.perception(tmp_path, "t0", "unused.ckpt", "small", {**test, "tokens": np.asarray(["a", "c"])})
+
+
+def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
+    """Ten copies of the ramming scene as a learning-bench folder: scored sets, a re-ranker, metric caches and a
+    perception file that sees the lead exactly; the head prefers the candidate that rams it."""
+    import json
+
+    from navsim_ext.pdm.cache import save_metric_cache
+    from pie_agent.candidate_scorer import EGO_HISTORY_NAMES, FEATURE_NAMES, SUBSCORE_NAMES, fit_scorer, save_scorer
+
+    bench = _bench()
+    cache, candidates = _ramming_scene()
+    n, runs = 10, tmp_path / "runs"
+    tokens = [f"s{i}" for i in range(n)]
+    for root in ("metric_cache_v2", "metric_cache_scorer_train_v2"):
+        for token in tokens:
+            (runs / root / "log" / "unknown" / token).mkdir(parents=True)
+            save_metric_cache(cache, runs / root / "log" / "unknown" / token / "metric_cache.pkl")
+    features = np.random.default_rng(0).normal(size=(n, 2, len(FEATURE_NAMES + EGO_HISTORY_NAMES))).astype(np.float32)
+    epdms = np.tile([0.9, 0.0], (n, 1))
+    subscores = np.ones((n, 2, len(SUBSCORE_NAMES)))
+    subscores[:, 1, SUBSCORE_NAMES.index("no_at_fault_collisions")] = 0.0
+    scored = {"tokens": np.asarray(tokens), "candidates": np.repeat(candidates[None], n, axis=0),
+              "scores": np.tile([0.2, 0.8], (n, 1)), "off_drivable": np.zeros((n, 2)), "features": features,
+              "epdms": epdms, "subscores": subscores}
+    state, velocity = _relative(cache, 0)
+    kept = {"dense_agent_states": np.tile(np.stack([state, state + 9.0]), (n, 1, 1)),
+            "dense_agent_labels": np.tile([4.0, -30.0], (n, 1)),  # the second box is not believed
+            "dense_agent_velocities": np.tile(np.stack([velocity, velocity]), (n, 1, 1)),
+            "agent_states": np.zeros((n, 1, 5)), "agent_labels": np.full((n, 1), -30.0),
+            "agent_velocities": np.zeros((n, 1, 2))}
+    for folder, name in (("candidates_t0", "test_set.npz"), ("candidates_t0_train", "training_set.npz")):
+        (runs / folder).mkdir()
+        np.savez(runs / folder / name, **scored)
+        np.savez(runs / folder / "perception.npz", tokens=np.asarray(tokens), **kept)
+    save_scorer(fit_scorer(features, epdms, epochs=5).scorer, runs / "candidates_t0_train" / "candidate_scorer.pt")
+    out = tmp_path / "self_scoring.json"
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--fit-seeds", "1", "--threads", "1"]) == 0
+    result = json.loads(out.read_text())
+    assert result["perception"] == {"detected_per_scene": 1.0, "true_vehicles_per_scene": 1.0,
+                                    "scenes_with_route_lead": n, "route_lead_found": n, "route_lead_invented": 0}
+    picks = result["picks"]
+    assert picks["head"]["test_epdms"] == 0.0 and picks["oracle"]["test_epdms"] == 90.0
+    for source in bench.SOURCES:  # the lead is seen exactly: every world sees the ramming
+        assert picks[f"{source}_rule"]["test_epdms"] == 90.0 and picks[f"{source}_rule"]["nc"] == 100.0
+        assert picks[f"{source}_rule"]["minus_head"]["mean_difference"] == pytest.approx(90.0)
+    assert picks["head"]["by_route_lead"] == {"lead": 0.0}
+    assert set(result["fits"]["variants"]) == {"default", "+perceived_worlds_all", "+perceived_worlds_nc_ttc"}
+    assert result["fits"]["variants"]["+perceived_worlds_all"]["columns_added"] == 2 * len(bench.WORLD_KEYS)
+    # the agent head's boxes are all unbelieved: that perception sees no lead
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--boxes", "query", "--threads", "1"]) == 0
+    blind = json.loads(out.read_text())
+    assert blind["perception"]["route_lead_found"] == 0 and blind["fits"] == {}
+    assert blind["picks"]["true_rule"]["test_epdms"] == 90.0
