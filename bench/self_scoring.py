@@ -21,8 +21,8 @@ head and the learned re-ranker, and split by whether the scene has a route lead 
 PIE's predictions come from one seeded pass over the test scenes that must reproduce the scored candidates
 (checked), kept as ``<work>/runs/candidates_<label>/perception.npz``.
 
-``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns (all nine, or NC and TTC
-only: the map-free part), on the training scenes' own perception (PIE trained on those scenes, so it sees them
+``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns (all nine; NC and TTC only:
+the map-free part; or DAC, DDC, LK, TLC and EP only: what the true map gives), on the training scenes' own perception (PIE trained on those scenes, so it sees them
 better than the test scenes: the fit may trust the columns too much).
 
     python bench/self_scoring.py --work /work/learn25 --fit-seeds 3 --out bench/results/self_scoring.json
@@ -191,7 +191,7 @@ def fits_with_worlds(args, work: Path, checkpoint: str, sets: Dict, test_worlds:
     the training scenes, which it trained on, beside that of the test scenes): mean test EPDMS per variant."""
     import torch
 
-    from bench.reranker_ceilings import OBJECTS, appended
+    from bench.reranker_ceilings import MAP, OBJECTS, appended
     from navsim_ext.evaluation.compare import paired_score_difference
     from pie_agent.candidate_scorer import fit_scorer
 
@@ -203,7 +203,7 @@ def fits_with_worlds(args, work: Path, checkpoint: str, sets: Dict, test_worlds:
                                        args.threshold, m, ("perceived",), desc="self-scoring (fit scenes)")
     both = ("perceived_cv", "perceived_lead_brake")
     variants = {"default": None, "+perceived_worlds_all": (both, tuple(range(len(WORLD_KEYS)))),
-                "+perceived_worlds_nc_ttc": (both, OBJECTS)}
+                "+perceived_worlds_nc_ttc": (both, OBJECTS), "+perceived_worlds_map_side": (both, MAP)}
     rows, tokens = np.arange(n), [str(t) for t in test["tokens"][:n]]
     out, first = {}, {}
     for name, spec in variants.items():

@@ -1,22 +1,16 @@
 """bench/reranker_ceilings.py: the privileged worlds it scores candidates in, on hand-built scenes."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests._bench_helpers import bench_module
 from tests._pdm_helpers import make_scene
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("reranker_ceilings", ROOT / "bench" / "reranker_ceilings.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return bench_module("reranker_ceilings")
 
 
 def _scene():

@@ -2,22 +2,16 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests._bench_helpers import bench_module
 from tests._pdm_helpers import make_scene
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("self_scoring", ROOT / "bench" / "self_scoring.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return bench_module("self_scoring")
 
 
 def _relative(cache, k: int):
@@ -183,7 +177,8 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
         assert picks[f"{source}_rule"]["test_epdms"] == 90.0 and picks[f"{source}_rule"]["nc"] == 100.0
         assert picks[f"{source}_rule"]["minus_head"]["mean_difference"] == pytest.approx(90.0)
     assert picks["head"]["by_route_lead"] == {"lead": 0.0}
-    assert set(result["fits"]["variants"]) == {"default", "+perceived_worlds_all", "+perceived_worlds_nc_ttc"}
+    assert set(result["fits"]["variants"]) == {"default", "+perceived_worlds_all", "+perceived_worlds_nc_ttc",
+                                                   "+perceived_worlds_map_side"}
     assert result["fits"]["variants"]["+perceived_worlds_all"]["columns_added"] == 2 * len(bench.WORLD_KEYS)
     # the agent head's boxes are all unbelieved: that perception sees no lead
     assert bench.main(["--work", str(tmp_path), "--out", str(out), "--boxes", "query", "--threads", "1"]) == 0
