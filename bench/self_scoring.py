@@ -11,6 +11,9 @@ the learned re-ranker picks 82.1 (session 22). This script asks what that rule k
 - ``perceived_own_path``: the same, the leads taken along the head's own pick instead of the map's route;
 - ``true`` / ``true_vehicles``: the log's current objects (all / only vehicles, PIE's dense head's one class): the
   rule's ceiling and what a vehicles-only perception could reach;
+- ``found_true`` / ``found_true_pie_velocity``: the log's vehicles that PIE's boxes match (Hungarian, 2 m), with
+  their true boxes at their true / PIE's velocities - between the two rows above they split the price of
+  perception into misses, velocity error and box error with false boxes;
 - ``learned_nc_gate_<world>`` / ``head_nc_gate_<world>``: the learned re-ranker (PIE's BEV and box columns, no map)
   or the head, choosing first among the candidates without an at-fault collision in both worlds - the worlds only
   veto, the map-free scorers rank; the ``perceived`` gates use the map only through the scorer's at-fault rules
@@ -47,7 +50,10 @@ from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored  # noqa: E402
 HEADS = {"dense": "dense_", "query": ""}  # --boxes -> prediction key prefix
 KEYS = ("agent_states", "agent_labels", "agent_velocities")
 NC, EPDMS = WORLD_KEYS.index("no_at_fault_collisions"), WORLD_KEYS.index("pdm_score")
-SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles")  # whose objects a world holds
+# whose objects a world holds; "found_true": the log's vehicles PIE's boxes match (centres within 2 m), with their
+# true boxes and velocities; "found_true_pie_velocity": the same boxes at PIE's velocities - true_vehicles ->
+# found_true -> found_true_pie_velocity -> perceived separates misses, velocity error and box error / false boxes
+SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles", "found_true", "found_true_pie_velocity")
 OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyond its 4 s still counts
 
 
@@ -141,13 +147,36 @@ def only_vehicles(cache):
     return world
 
 
+def vehicles_in_ego_frame(cache):
+    """(V, 5) x, y, heading, length, width and (V, 2) velocities (from the first 0.1 s; zero where the track ends)
+    of the log's frame-0 vehicle agents in the ego rear-axle frame: what a perfect dense head would output."""
+    from bench.forecast_worlds import _box_headings
+
+    keep = cache.object_present[0] & (cache.object_types == VEHICLE) & cache.object_is_agent
+    box0, box1 = cache.object_corners[0, keep], cache.object_corners[1, keep]
+    x0, y0, h0 = cache.ego_state[:3]
+    back = np.array([[np.cos(h0), np.sin(h0)], [-np.sin(h0), np.cos(h0)]])  # global -> ego rotation
+    moved = np.nan_to_num((box1.mean(axis=1) - box0.mean(axis=1)) / 0.1)
+    states = np.column_stack([(box0.mean(axis=1) - [x0, y0]) @ back.T, _box_headings(box0) - h0,
+                              np.linalg.norm(box0[:, 0] - box0[:, 1], axis=1),
+                              np.linalg.norm(box0[:, 0] - box0[:, 3], axis=1)])
+    return states.reshape(-1, 5), (moved @ back.T).reshape(-1, 2)
+
+
 def scene_worlds(cache, candidates: np.ndarray, head: int, states: np.ndarray, velocities: np.ndarray,
                  sources=SOURCES) -> Dict[str, np.ndarray]:
     """One scene's (K, 9) :data:`WORLD_KEYS` rows of every candidate per world ``<source>_<cv|lead_brake>`` of the
     object ``sources`` (:data:`SOURCES`); ``head``: the head's pick, whose path the own-path leads follow."""
+    from pie_agent.diagnostics import match_agents
+
     perceived = perceived_cache(cache, states, velocities)
     objects = {"perceived": (perceived, None), "true": (cache, None), "true_vehicles": (only_vehicles(cache), None),
                "perceived_own_path": (perceived, own_path_line(cache, candidates[head]))}
+    if {"found_true", "found_true_pie_velocity"} & set(sources):
+        truth, truth_velocity = vehicles_in_ego_frame(cache)
+        found, matched = match_agents(states[:, :2], np.ones(len(states)), truth[:, :2], np.ones(len(truth), bool))
+        objects["found_true"] = (perceived_cache(cache, truth[matched], truth_velocity[matched]), None)
+        objects["found_true_pie_velocity"] = (perceived_cache(cache, truth[matched], velocities[found]), None)
     out = {}
     for name in sources:
         world, line = objects[name]
@@ -230,7 +259,7 @@ def picks(worlds: Dict[str, np.ndarray], scores: np.ndarray, learned: np.ndarray
     """(N,) chosen candidate per rule from the stacked world rows (N, K, 9), head ``scores`` and ``learned``
     re-ranker scores (N, K): the mean-of-two-worlds pick and the no-collision gates of each object source."""
     out = {}
-    for name in ("perceived", "perceived_own_path", "true", "true_vehicles"):
+    for name in SOURCES:
         cv, lead = worlds[f"{name}_cv"], worlds[f"{name}_lead_brake"]
         mean = 0.5 * (np.nan_to_num(cv[..., EPDMS]) + np.nan_to_num(lead[..., EPDMS]))
         out[f"{name}_rule"] = np.argmax(mean + 1e-6 * scores, axis=1)  # ties: the head's score

@@ -71,9 +71,8 @@ def test_scene_worlds_see_what_is_perceived_and_nothing_else():
     cache, candidates = _ramming_scene()
     state, velocity = _relative(cache, 0)
     seen = bench.scene_worlds(cache, candidates, 0, state[None], velocity[None])
-    assert set(seen) == {f"{objects}_{world}" for objects in ("perceived", "perceived_own_path", "true",
-                                                               "true_vehicles") for world in ("cv", "lead_brake")}
-    for name in ("perceived", "perceived_own_path", "true_vehicles"):  # one vehicle, seen exactly
+    assert set(seen) == {f"{objects}_{world}" for objects in bench.SOURCES for world in ("cv", "lead_brake")}
+    for name in set(bench.SOURCES) - {"true"}:  # one vehicle, seen exactly
         for world in ("cv", "lead_brake"):
             np.testing.assert_allclose(seen[f"{name}_{world}"], seen[f"true_{world}"], atol=1e-9)
     nc = bench.NC
@@ -81,7 +80,14 @@ def test_scene_worlds_see_what_is_perceived_and_nothing_else():
     assert seen["true_lead_brake"][0, nc] == 0.0  # a lead that stops catches even the follower
     blind = bench.scene_worlds(cache, candidates, 0, np.zeros((0, 5)), np.zeros((0, 2)))
     assert blind["perceived_cv"][:, nc].tolist() == [1.0, 1.0]  # missed: nothing to hit
+    assert blind["found_true_cv"][:, nc].tolist() == [1.0, 1.0]  # nothing found, nothing of the truth kept
     np.testing.assert_allclose(blind["true_cv"], seen["true_cv"])
+    # found 1.5 m off and believed standing: the found truth is the true lead, at PIE's velocity it stands
+    off = bench.scene_worlds(cache, candidates, 0, (state + [1.5, 0, 0, 0, 0])[None], np.zeros((1, 2)))
+    np.testing.assert_allclose(off["found_true_cv"], seen["true_cv"], atol=1e-9)
+    assert off["found_true_pie_velocity_cv"][:, nc].tolist() == [0.0, 0.0]  # both run into a standing lead
+    far = bench.scene_worlds(cache, candidates, 0, (state + [2.5, 0, 0, 0, 0])[None], velocity[None])
+    assert far["found_true_cv"][:, nc].tolist() == [1.0, 1.0]  # beyond the 2 m match radius: a miss
 
 
 def test_own_path_leads_follow_the_ego_plan_even_when_it_stands_still():
@@ -104,8 +110,7 @@ def test_picks_rank_by_the_mean_world_and_gate_on_collisions_in_either():
     cv, lead = np.ones((1, k, rows)), np.ones((1, k, rows))
     cv[0, :, bench.EPDMS], lead[0, :, bench.EPDMS] = [0.9, 0.8, 0.2], [0.1, 0.6, 0.9]
     lead[0, 0, bench.NC] = 0.0  # the first collides only when the lead brakes
-    worlds = {f"{name}_{world}": value for name in ("perceived", "perceived_own_path", "true", "true_vehicles")
-              for world, value in (("cv", cv), ("lead_brake", lead))}
+    worlds = {f"{name}_{world}": value for name in bench.SOURCES for world, value in (("cv", cv), ("lead_brake", lead))}
     scores, learned = np.array([[0.5, 0.2, 0.3]]), np.array([[3.0, 1.0, 2.0]])
     chosen = bench.picks(worlds, scores, learned)
     assert chosen["perceived_rule"].tolist() == [1]  # mean 0.5 / 0.7 / 0.55
