@@ -12,12 +12,12 @@ the learned re-ranker picks 82.1 (session 22). This script asks what that rule k
 - ``true`` / ``true_vehicles``: the log's current objects (all / only vehicles, PIE's dense head's one class): the
   rule's ceiling and what a vehicles-only perception could reach;
 - ``found_true`` / ``found_true_pie_velocity``: the log's vehicles that PIE's boxes match (Hungarian, 2 m), with
-  their true boxes at their true / PIE's velocities - between the two rows above they split the price of
-  perception into misses, velocity error and box error with false boxes;
+  their true boxes at their true / PIE's velocities - between ``true_vehicles`` and ``perceived`` they split the
+  price of perception into misses, velocity error, and box error with false boxes;
 - ``learned_nc_gate_<world>`` / ``head_nc_gate_<world>``: the learned re-ranker (PIE's BEV and box columns, no map)
   or the head, choosing first among the candidates without an at-fault collision in both worlds - the worlds only
-  veto, the map-free scorers rank; the ``perceived`` gates use the map only through the scorer's at-fault rules
-  and (``perceived``) the route of the leads.
+  veto, the map-free scorers rank; the ``perceived_own_path`` gate uses the map only through the scorer's
+  at-fault rules (the ``perceived`` one also through the route of the leads).
 
 Every pick is scored by the candidate's real EPDMS (the learning bench's scored candidates), paired against the
 head and the learned re-ranker, and split by whether the scene has a route lead among the log's current objects.
@@ -25,8 +25,9 @@ PIE's predictions come from one seeded pass over the test scenes that must repro
 (checked), kept as ``<work>/runs/candidates_<label>/perception.npz``.
 
 ``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns (all nine; NC and TTC only:
-the map-free part; or DAC, DDC, LK, TLC and EP only: what the true map gives), on the training scenes' own perception (PIE trained on those scenes, so it sees them
-better than the test scenes: the fit may trust the columns too much).
+the map-free part; or DAC, DDC, LK, TLC and EP only: what the true map gives), on the training scenes' own
+perception (PIE trained on those scenes, so it sees them better than the test scenes: the fit may trust the
+columns too much).
 
     python bench/self_scoring.py --work /work/learn25 --fit-seeds 3 --out bench/results/self_scoring.json
 """
@@ -305,7 +306,11 @@ def evaluate(args) -> Dict[str, Any]:
                         **{key: round(100 * float(np.nanmean(test["subscores"][:n][rows, index, column])), 1)
                            for key, column in shown.items()},
                         "by_route_lead": {group: round(100 * float(picked[name][mask].mean()), 2)
-                                          for group, mask in (("lead", leads), ("no_lead", ~leads)) if mask.any()}}
+                                          for group, mask in (("lead", leads), ("no_lead", ~leads)) if mask.any()},
+                        "by_route_lead_subscores": {  # where the points go, per group (mean sub-score, percent)
+                            group: {key: round(100 * float(np.nanmean(test["subscores"][:n][rows, index][mask, j])), 1)
+                                    for j, key in enumerate(SUBSCORE_NAMES)}
+                            for group, mask in (("lead", leads), ("no_lead", ~leads)) if mask.any()}}
         for base in ("head", "learned"):
             if name not in ("head", base):
                 report[name][f"minus_{base}"] = paired_score_difference(dict(zip(tokens, picked[name])),

@@ -182,6 +182,8 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
         assert picks[f"{source}_rule"]["test_epdms"] == 90.0 and picks[f"{source}_rule"]["nc"] == 100.0
         assert picks[f"{source}_rule"]["minus_head"]["mean_difference"] == pytest.approx(90.0)
     assert picks["head"]["by_route_lead"] == {"lead": 0.0}
+    assert picks["head"]["by_route_lead_subscores"]["lead"]["no_at_fault_collisions"] == 0.0
+    assert picks["oracle"]["by_route_lead_subscores"]["lead"]["no_at_fault_collisions"] == 100.0
     assert set(result["fits"]["variants"]) == {"default", "+perceived_worlds_all", "+perceived_worlds_nc_ttc",
                                                    "+perceived_worlds_map_side"}
     assert result["fits"]["variants"]["+perceived_worlds_all"]["columns_added"] == 2 * len(bench.WORLD_KEYS)
