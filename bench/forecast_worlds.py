@@ -233,21 +233,18 @@ def perceived_cache(cache, states: np.ndarray, velocities: np.ndarray):
     heads' layout), every one a vehicle agent. Frame 0 holds the boxes, frame 1 the same boxes 0.1 s on at their
     velocity - all that :func:`frozen_world` / :func:`path_world` / :func:`lane_world` read of a track; later frames
     are absent, so score one of those worlds, not this cache."""
+    from navsim_ext.common.se2 import relative_to_absolute_poses
+    from navsim_ext.maps.geometry import box_corners
+
     states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
     velocities = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
     if len(states) != len(velocities):
         raise ValueError(f"perceived_cache: {len(states)} boxes but {len(velocities)} velocities")
-    x0, y0, h0 = cache.ego_state[:3]
-    rotation = np.array([[np.cos(h0), -np.sin(h0)], [np.sin(h0), np.cos(h0)]])
-    centre = states[:, :2] @ rotation.T + np.array([x0, y0])  # (M, 2) global
-    heading = states[:, 2] + h0
-    half_l, half_w = states[:, 3:4] / 2.0, states[:, 4:5] / 2.0
-    local = np.stack([np.hstack([half_l, half_w]), np.hstack([-half_l, half_w]), np.hstack([-half_l, -half_w]),
-                      np.hstack([half_l, -half_w])], axis=1)  # (M, 4, 2) FL, RL, RR, FR
-    cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    corners = centre[:, None] + np.stack([cos * local[..., 0] - sin * local[..., 1],
-                                          sin * local[..., 0] + cos * local[..., 1]], axis=-1)
-    velocity = velocities @ rotation.T  # (M, 2) global
+    pose = relative_to_absolute_poses(cache.ego_state[:3], states[:, :3])  # (M, 3) global
+    corners = box_corners(pose[:, 0], pose[:, 1], pose[:, 2], states[:, 3], states[:, 4])  # (M, 4, 2)
+    # a velocity is a vector: turned by the ego heading, not moved
+    velocity = relative_to_absolute_poses(np.r_[0.0, 0.0, cache.ego_state[2]],
+                                          np.column_stack([velocities, np.zeros(len(velocities))]))[:, :2]
     m, frames = len(states), cache.num_frames
     world = copy.copy(cache)
     world.object_corners = np.full((frames, m, 4, 2), np.nan)

@@ -134,11 +134,16 @@ def own_path_line(cache, poses: np.ndarray) -> np.ndarray:
     return line[np.concatenate([[True], np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1) > 1e-3])]
 
 
+def vehicle_agents(cache) -> np.ndarray:
+    """(K,) bool: the tracks that are vehicle agents (the dense head's one class)."""
+    return (cache.object_types == VEHICLE) & cache.object_is_agent
+
+
 def only_vehicles(cache):
     """``cache`` with the tracks that are not vehicle agents dropped (what a vehicles-only perception could see)."""
     import copy
 
-    keep = (cache.object_types == VEHICLE) & cache.object_is_agent
+    keep = vehicle_agents(cache)
     world = copy.copy(cache)
     world.object_corners, world.object_present = cache.object_corners[:, keep], cache.object_present[:, keep]
     world.object_tokens = [token for token, kept in zip(cache.object_tokens, keep) if kept]
@@ -152,16 +157,18 @@ def vehicles_in_ego_frame(cache):
     """(V, 5) x, y, heading, length, width and (V, 2) velocities (from the first 0.1 s; zero where the track ends)
     of the log's frame-0 vehicle agents in the ego rear-axle frame: what a perfect dense head would output."""
     from bench.forecast_worlds import _box_headings
+    from navsim_ext.common.se2 import absolute_to_relative_poses
 
-    keep = cache.object_present[0] & (cache.object_types == VEHICLE) & cache.object_is_agent
+    keep = cache.object_present[0] & vehicle_agents(cache)
     box0, box1 = cache.object_corners[0, keep], cache.object_corners[1, keep]
-    x0, y0, h0 = cache.ego_state[:3]
-    back = np.array([[np.cos(h0), np.sin(h0)], [-np.sin(h0), np.cos(h0)]])  # global -> ego rotation
-    moved = np.nan_to_num((box1.mean(axis=1) - box0.mean(axis=1)) / 0.1)
-    states = np.column_stack([(box0.mean(axis=1) - [x0, y0]) @ back.T, _box_headings(box0) - h0,
-                              np.linalg.norm(box0[:, 0] - box0[:, 1], axis=1),
+    moved = np.nan_to_num((box1.mean(axis=1) - box0.mean(axis=1)) / 0.1)  # (V, 2) global
+    pose = absolute_to_relative_poses(cache.ego_state[:3], np.column_stack([box0.mean(axis=1), _box_headings(box0)]))
+    states = np.column_stack([pose, np.linalg.norm(box0[:, 0] - box0[:, 1], axis=1),
                               np.linalg.norm(box0[:, 0] - box0[:, 3], axis=1)])
-    return states.reshape(-1, 5), (moved @ back.T).reshape(-1, 2)
+    # a velocity is a vector: turned into the ego frame, not moved
+    velocity = absolute_to_relative_poses(np.r_[0.0, 0.0, cache.ego_state[2]],
+                                          np.column_stack([moved, np.zeros(len(moved))]))[:, :2]
+    return states.reshape(-1, 5), velocity.reshape(-1, 2)
 
 
 def scene_worlds(cache, candidates: np.ndarray, head: int, states: np.ndarray, velocities: np.ndarray,
@@ -207,8 +214,7 @@ def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray],
         parts.append(scene_worlds(cache, scored["candidates"][i], int(scored["scores"][i].argmax()), states,
                                   velocities, sources))
         counts["detected"].append(len(states))
-        counts["true_vehicles"].append(int((cache.object_present[0] & (cache.object_types == VEHICLE)
-                                            & cache.object_is_agent).sum()))
+        counts["true_vehicles"].append(int((cache.object_present[0] & vehicle_agents(cache)).sum()))
         counts["leads"].append(bool(route_leads(cache).any()))
         counts["found"].append(bool(route_leads(perceived_cache(cache, states, velocities)).any()))
     return {key: np.stack([part[key] for part in parts]) for key in parts[0]}, \
