@@ -47,6 +47,8 @@ class PIEConfig:
     # Not in the paper: a CenterPoint-style vehicle head on the BEV feature (pie_agent/model/dense_agent_head.py);
     # the re-ranker's agent-clearance columns read its boxes instead of the agent head's. docs/pie_model.md.
     dense_agent_head: bool = False
+    dense_head_channels: int = 0  # width of its 3x3 conv trunk; 0 = bev_features_channels (the first version)
+    dense_head_convs: int = 1  # 3x3 conv + ReLU layers in that trunk (CenterPoint's task heads use 2)
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
@@ -168,9 +170,11 @@ class PIEConfig:
         if not 1 <= self.top_k <= self.num_experts:
             bad("top_k", f"must be in [1, num_experts={self.num_experts}]")
         for name in ("bdm_layers", "num_decoder_layers", "diffusion_layers", "num_anchors", "num_experts",
-                     "inference_steps", "num_bounding_boxes", "moe_hidden_dim"):
+                     "inference_steps", "num_bounding_boxes", "moe_hidden_dim", "dense_head_convs"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
+        if self.dense_head_channels < 0:
+            bad("dense_head_channels", "must be >= 0 (0: bev_features_channels)")
         if not 0 < self.train_max_timestep <= self.num_train_timesteps:
             bad("train_max_timestep", "must be in (0, num_train_timesteps]")
         if self.drivable_check and not self.diffusion_head:

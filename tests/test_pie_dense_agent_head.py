@@ -86,6 +86,24 @@ def test_model_with_the_dense_head_trains_it():
     assert "dense_agent_head.heatmap.weight" not in PIEModel(PIEConfig.tiny()).state_dict()
 
 
+def test_wider_deeper_trunk_trains_and_the_default_keeps_the_first_versions_keys():
+    torch.manual_seed(0)
+    config = PIEConfig.tiny(dense_agent_head=True, bev_radius=RADIUS, dense_head_channels=24, dense_head_convs=2)
+    model = PIEModel(config)
+    convs = [m for m in model.dense_agent_head.shared if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels) for c in convs] == [(config.bev_features_channels, 24), (24, 24)]
+    features, targets = synthetic_batch(config, 2)
+    pie_loss(targets, model(features), config, features)["loss"].backward()
+    assert convs[0].weight.grad.abs().sum() > 0
+    first = {k for k in PIEModel(PIEConfig.tiny(dense_agent_head=True)).state_dict() if "dense_agent_head" in k}
+    assert first == {"dense_agent_head.shared.0.weight", "dense_agent_head.shared.0.bias",
+                     "dense_agent_head.heatmap.weight", "dense_agent_head.heatmap.bias",
+                     "dense_agent_head.regression.weight", "dense_agent_head.regression.bias"}
+    for field, value in (("dense_head_convs", 0), ("dense_head_channels", -1)):
+        with pytest.raises(ValueError, match=field):
+            PIEConfig.tiny(**{field: value})
+
+
 def test_agent_clearance_reads_the_dense_boxes_when_present():
     poses = torch.zeros(1, 1, 2, 3)
     poses[0, 0, :, 0] = torch.tensor([5.0, 10.0])

@@ -31,11 +31,20 @@ class DenseAgentHead(nn.Module):
     decoded ``dense_agent_states`` (B, K, 5), ``dense_agent_labels`` (B, K) logits, ``dense_agent_velocities``
     (B, K, 2) of the K strongest local maxima (:func:`decode`)."""
 
-    def __init__(self, in_channels: int, bev_radius: float, max_agents: int) -> None:
+    def __init__(self, in_channels: int, bev_radius: float, max_agents: int, hidden_channels: int = 0,
+                 convs: int = 1) -> None:
+        """``hidden_channels`` (0: ``in_channels``) and ``convs`` set the shared 3x3 conv + ReLU trunk before the two
+        1x1 outputs; the defaults are the first version's head (its checkpoints load unchanged)."""
         super().__init__()
-        self.shared = nn.Sequential(nn.Conv2d(in_channels, in_channels, 3, padding=1), nn.ReLU(inplace=True))
-        self.heatmap = nn.Conv2d(in_channels, 1, 1)
-        self.regression = nn.Conv2d(in_channels, REGRESSION_CHANNELS, 1)
+        if convs < 1:
+            raise ValueError(f"DenseAgentHead: convs must be >= 1, got {convs}")
+        hidden = hidden_channels or in_channels
+        layers = []
+        for i in range(convs):
+            layers += [nn.Conv2d(in_channels if i == 0 else hidden, hidden, 3, padding=1), nn.ReLU(inplace=True)]
+        self.shared = nn.Sequential(*layers)
+        self.heatmap = nn.Conv2d(hidden, 1, 1)
+        self.regression = nn.Conv2d(hidden, REGRESSION_CHANNELS, 1)
         nn.init.constant_(self.heatmap.bias, math.log(HEATMAP_PRIOR / (1 - HEATMAP_PRIOR)))
         self.bev_radius, self.max_agents = bev_radius, max_agents
 

@@ -61,8 +61,9 @@ class PIEModel(nn.Module):
         self.query_embedding = nn.Embedding(self.num_planning_queries + config.num_bounding_boxes, d)
         self.decoder = PlanningDecoder(config)
         self.agent_head = AgentHead(d, config.d_ffn, config.bev_radius)
-        self.dense_agent_head = DenseAgentHead(config.bev_features_channels, config.bev_radius,
-                                               config.num_bounding_boxes) if config.dense_agent_head else None
+        self.dense_agent_head = DenseAgentHead(
+            config.bev_features_channels, config.bev_radius, config.num_bounding_boxes,
+            hidden_channels=config.dense_head_channels, convs=config.dense_head_convs) if config.dense_agent_head else None
         self.bev_semantic_head = BEVSemanticHead(config.bev_features_channels, config.num_bev_classes,
                                                  config.bev_semantic_frame, config.bev_semantic_front_crop)
         self.velocity_head = VelocityHead(d, config.d_ffn) if config.use_velocity_head else None
