@@ -20,14 +20,15 @@ the learned re-ranker picks 82.1 (session 22). This script asks what that rule k
   at-fault rules (the ``perceived`` one also through the route of the leads).
 
 Every pick is scored by the candidate's real EPDMS (the learning bench's scored candidates), paired against the
-head and the learned re-ranker, and split by whether the scene has a route lead among the log's current objects.
-PIE's predictions come from one seeded pass over the test scenes that must reproduce the scored candidates
-(checked), kept as ``<work>/runs/candidates_<label>/perception.npz``.
+head and the learned re-ranker, and split by whether the scene has a route lead among the log's current objects and
+(:mod:`bench.self_scoring_analysis`) by site and manoeuvre; the BEV's drivable column is checked against the true
+map's DAC of the same tracked paths. PIE's predictions come from one seeded pass over the test scenes that must
+reproduce the scored candidates (checked), kept as ``<work>/runs/candidates_<label>/perception.npz``; the scored
+worlds are kept under ``.../self_scoring/`` (a rerun with the same scenes, candidates and threshold reads them).
 
-``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns (all nine; NC and TTC only:
-the map-free part; or DAC, DDC, LK, TLC and EP only: what the true map gives), on the training scenes' own
-perception (PIE trained on those scenes, so it sees them better than the test scenes: the fit may trust the
-columns too much).
+``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns
+(:data:`bench.self_scoring_analysis.VARIANTS`: all nine; NC and TTC only, the map-free part; the true map's DAC,
+DDC, LK, TLC and EP together and one by one), on the training scenes' own perception.
 
     python bench/self_scoring.py --work /work/learn25 --fit-seeds 3 --out bench/results/self_scoring.json
 """
@@ -47,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.forecast_worlds import VEHICLE, frozen_world, perceived_cache, route_leads  # noqa: E402
 from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored  # noqa: E402
+from bench.self_scoring_analysis import by_scene_kind, drivable_report, fits_with_worlds  # noqa: E402
 
 HEADS = {"dense": "dense_", "query": ""}  # --boxes -> prediction key prefix
 KEYS = ("agent_states", "agent_labels", "agent_velocities")
@@ -221,45 +223,25 @@ def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray],
         {key: np.array(value) for key, value in counts.items()}
 
 
-def fits_with_worlds(args, work: Path, checkpoint: str, sets: Dict, test_worlds: Dict[str, np.ndarray],
-                     n: int) -> Dict[str, Any]:
-    """The re-ranker refitted with the perceived worlds' rows as columns (``--fit-seeds`` seeds; PIE's perception of
-    the training scenes, which it trained on, beside that of the test scenes): mean test EPDMS per variant."""
-    import torch
-
-    from bench.reranker_ceilings import MAP, OBJECTS, appended
-    from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import fit_scorer
-
-    train, test = sets["train"], sets["test"]
-    m = len(train["epdms"]) if not args.scenes else min(args.scenes, len(train["epdms"]))
-    train = {key: value[:m] for key, value in train.items()}
-    kept = perception(work, args.label, checkpoint, args.preset, sets["train"], "train")
-    train_worlds, _ = all_scene_worlds(work, "metric_cache_scorer_train_v2", train, kept, HEADS[args.boxes],
-                                       args.threshold, m, ("perceived",), desc="self-scoring (fit scenes)")
-    both = ("perceived_cv", "perceived_lead_brake")
-    variants = {"default": None, "+perceived_worlds_all": (both, tuple(range(len(WORLD_KEYS)))),
-                "+perceived_worlds_nc_ttc": (both, OBJECTS), "+perceived_worlds_map_side": (both, MAP)}
-    rows, tokens = np.arange(n), [str(t) for t in test["tokens"][:n]]
-    out, first = {}, {}
-    for name, spec in variants.items():
-        x_train = appended(train["features"], train_worlds, spec)
-        x_test = appended(test["features"][:n], test_worlds, spec)
-        picked = []
-        for seed in range(args.fit_seeds):
-            scorer = fit_scorer(x_train, train["epdms"], seed=seed).scorer.eval()
-            with torch.no_grad():
-                chosen = scorer(torch.from_numpy(x_test)).argmax(dim=-1).numpy()
-            picked.append(test["epdms"][:n][rows, chosen])
-        first[name] = picked[0]
-        out[name] = {"columns_added": int(x_test.shape[-1] - test["features"].shape[-1]),
-                     "test_epdms_mean": round(100 * float(np.mean([p.mean() for p in picked])), 2),
-                     "test_epdms_per_seed": [round(100 * float(p.mean()), 2) for p in picked]}
-        if name != "default":
-            out[name]["minus_default_seed0"] = paired_score_difference(dict(zip(tokens, first[name])),
-                                                                       dict(zip(tokens, first["default"])))
-        print(f"fit {name:28s} {out[name]['test_epdms_mean']:6.2f}  {out[name]['test_epdms_per_seed']}", flush=True)
-    return {"train_scenes": m, "variants": out}
+def stored_worlds(work: Path, label: str, cache_root: str, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray],
+                  prefix: str, threshold: float, n: int, sources=SOURCES, desc: str = "self-scoring"):
+    """:func:`all_scene_worlds`, kept in ``<work>/runs/candidates_<label>/self_scoring/``: reused when the file's
+    sources, tokens and candidates are these (a rerun for other picks or fits skips the scoring), else redone."""
+    folder = work / "runs" / f"candidates_{label}" / "self_scoring"
+    path = folder / f"worlds_{cache_root}_{prefix or 'query_'}{threshold:g}_{n}.npz"
+    tokens, candidates = [str(t) for t in scored["tokens"][:n]], np.asarray(scored["candidates"][:n])
+    if path.is_file():
+        with np.load(path) as saved:
+            if ([str(x) for x in saved["sources"]] == list(sources) and [str(t) for t in saved["tokens"]] == tokens
+                    and np.array_equal(saved["candidates"], candidates)):
+                return ({k[6:]: saved[k] for k in saved.files if k.startswith("world_")},
+                        {k[6:]: saved[k] for k in saved.files if k.startswith("count_")})
+        print(f"{path}: other scenes, candidates or sources - scoring again", flush=True)
+    worlds, counts = all_scene_worlds(work, cache_root, scored, kept, prefix, threshold, n, sources, desc)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(path, sources=np.asarray(sources), tokens=np.asarray(tokens), candidates=candidates,
+             **{f"world_{k}": v for k, v in worlds.items()}, **{f"count_{k}": v for k, v in counts.items()})
+    return worlds, counts
 
 
 def picks(worlds: Dict[str, np.ndarray], scores: np.ndarray, learned: np.ndarray) -> Dict[str, np.ndarray]:
@@ -295,7 +277,7 @@ def evaluate(args) -> Dict[str, Any]:
     with torch.no_grad():
         learned = load_scorer(scorer_path).eval()(torch.as_tensor(test["features"][:n], dtype=torch.float32)).numpy()
     started = time.perf_counter()
-    worlds, counts = all_scene_worlds(work, "metric_cache_v2", test, kept, prefix, args.threshold, n)
+    worlds, counts = stored_worlds(work, args.label, "metric_cache_v2", test, kept, prefix, args.threshold, n)
     seconds = round(time.perf_counter() - started, 1)
     tokens = [str(t) for t in test["tokens"][:n]]
     rows, scores, epdms = np.arange(n), test["scores"][:n], test["epdms"][:n]
@@ -333,7 +315,22 @@ def evaluate(args) -> Dict[str, Any]:
                            "route_lead_found": int((leads & found).sum()),
                            "route_lead_invented": int((~leads & found).sum())},
             "test_head_epdms": report["head"]["test_epdms"], "test_oracle_epdms": report["oracle"]["test_epdms"],
-            "picks": report, "fits": fits_with_worlds(args, work, checkpoint, sets, worlds, n) if args.fit_seeds else {}}
+            "picks": report, "by_scene_kind": by_scene_kind(work, tokens, picked, {
+                name: [dict(zip(SUBSCORE_NAMES, row)) for row in test["subscores"][:n][rows, index]]
+                for name, index in chosen.items()}),
+            "drivable_agreement": drivable_report(work, test, worlds, chosen, n),
+            "fits": fits(args, work, checkpoint, sets, worlds, n) if args.fit_seeds else {}}
+
+
+def fits(args, work: Path, checkpoint: str, sets: Dict, test_worlds: Dict[str, np.ndarray], n: int) -> Dict[str, Any]:
+    """:func:`bench.self_scoring_analysis.fits_with_worlds` on the training scenes' own perception (PIE trained on
+    those scenes, so it sees them better than the test scenes: the fits may trust the columns too much)."""
+    train = sets["train"]
+    m = len(train["epdms"]) if not args.scenes else min(args.scenes, len(train["epdms"]))
+    kept = perception(work, args.label, checkpoint, args.preset, train, "train")
+    train_worlds, _ = stored_worlds(work, args.label + "_train", "metric_cache_scorer_train_v2", train, kept,
+                                    HEADS[args.boxes], args.threshold, m, ("perceived",), "self-scoring (fit scenes)")
+    return fits_with_worlds(train, sets["test"], train_worlds, test_worlds, n, args.fit_seeds)
 
 
 def main(argv: List[str] = None) -> int:

@@ -137,6 +137,44 @@ def test_detections_keep_the_confident_boxes_and_perception_refuses_another_toke
         bench.perception(tmp_path, "t0", "unused.ckpt", "small", {**test, "tokens": np.asarray(["a", "c"])})
 
 
+def _must_not_score(*args, **kwargs):
+    raise AssertionError("scored again although the worlds were kept")
+
+
+def test_by_scene_kind_splits_the_picks_by_site_and_manoeuvre(tmp_path):
+    analysis = bench_module("self_scoring_analysis")
+    (tmp_path / "world" / "metadata").mkdir(parents=True)
+    (tmp_path / "world" / "metadata" / "scenes.csv").write_text(
+        "token,site,ego_maneuver\na,curve,\nb,curve,nudge\nc,straight,\n")
+    picked = {"oracle": np.array([1.0, 1.0, 0.8]), "learned": np.array([0.0, 1.0, 0.8])}
+    ones = {"drivable_area_compliance": 1.0, "no_at_fault_collisions": 1.0, "ego_progress": 1.0}
+    subscores = {"oracle": [ones] * 3, "learned": [{**ones, "drivable_area_compliance": 0.0}, ones, ones]}
+    out = analysis.by_scene_kind(tmp_path, ["a", "b", "c"], picked, subscores, names=("oracle", "learned", "absent"))
+    assert out["site=curve"]["scenes"] == 2 and out["site=curve"]["score"] == {"oracle": 100.0, "learned": 50.0}
+    assert out["site=curve"]["drivable_area_compliance"]["learned"] == 50.0
+    assert out["site=curve"]["gap_points"]["learned"] == pytest.approx(100.0 / 3, abs=0.01)  # of all 3 scenes
+    assert out["site=straight"]["gap_points"]["learned"] == 0.0 and out["ego_maneuver=nudge"]["scenes"] == 1
+
+
+def test_drivable_agreement_counts_what_the_bev_sees_of_the_true_maps_failures():
+    from pie_agent.candidate_scorer import LAYOUTS
+
+    analysis = bench_module("self_scoring_analysis")
+    layout = next(names for names in LAYOUTS if "tracked_off_steps" in names)
+    features = np.zeros((2, 3, len(layout)), np.float32)
+    features[0, :2, layout.index("tracked_off_steps")] = [0.2, 0.1]  # scene 0: the BEV sees candidates 0, 1 off
+    features[1, 2, layout.index("tracked_off_steps")] = 0.5  # scene 1: candidate 2
+    true_dac = np.array([[0.0, 1.0, 0.0], [1.0, np.nan, 0.0]])  # NaN: undefined, not a failure
+    groups = {"all": np.array([True, True]), "second": np.array([False, True])}
+    out = analysis.drivable_agreement(features, true_dac, groups, {"learned": np.array([2, 2])})
+    assert {k: out["all"][k] for k in ("candidates", "true_off", "bev_off", "both")} == {
+        "candidates": 6, "true_off": 3, "bev_off": 3, "both": 2}
+    assert out["all"]["recall"] == pytest.approx(2 / 3, abs=1e-3) and out["second"]["precision"] == 1.0
+    assert out["all"]["learned_pick"]["true_off"] == 2 and out["all"]["learned_pick"]["both"] == 1
+    with pytest.raises(ValueError, match="tracked_off_steps"):
+        analysis.drivable_agreement(np.zeros((1, 1, len(LAYOUTS[0]))), np.ones((1, 1)), groups)
+
+
 def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     """Ten copies of the ramming scene as a learning-bench folder: scored sets, a re-ranker, metric caches and a
     perception file that sees the lead exactly; the head prefers the candidate that rams it."""
@@ -184,9 +222,21 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     assert picks["head"]["by_route_lead"] == {"lead": 0.0}
     assert picks["head"]["by_route_lead_subscores"]["lead"]["no_at_fault_collisions"] == 0.0
     assert picks["oracle"]["by_route_lead_subscores"]["lead"]["no_at_fault_collisions"] == 100.0
-    assert set(result["fits"]["variants"]) == {"default", "+perceived_worlds_all", "+perceived_worlds_nc_ttc",
-                                                   "+perceived_worlds_map_side"}
-    assert result["fits"]["variants"]["+perceived_worlds_all"]["columns_added"] == 2 * len(bench.WORLD_KEYS)
+    variants = result["fits"]["variants"]
+    assert set(variants) == set(bench_module("self_scoring_analysis").VARIANTS)
+    assert variants["+perceived_worlds_all"]["columns_added"] == 2 * len(bench.WORLD_KEYS)
+    assert variants["+perceived_worlds_dac"]["columns"] == ["perceived_cv/drivable_area_compliance",
+                                                            "perceived_lead_brake/drivable_area_compliance"]
+    assert result["by_scene_kind"] == {}  # no world/metadata/scenes.csv in this folder
+    # the scored worlds were kept: a rerun reads them instead of scoring again
+    saved = sorted(p.name for p in (runs / "candidates_t0" / "self_scoring").iterdir())
+    assert saved == ["worlds_metric_cache_v2_dense_0.5_10.npz"]
+    assert (runs / "candidates_t0_train" / "self_scoring" / "worlds_metric_cache_scorer_train_v2_dense_0.5_10.npz"
+            ).is_file()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(bench, "all_scene_worlds", _must_not_score)
+        assert bench.main(["--work", str(tmp_path), "--out", str(out), "--fit-seeds", "1", "--threads", "1"]) == 0
+    assert json.loads(out.read_text())["picks"] == result["picks"]
     # the agent head's boxes are all unbelieved: that perception sees no lead
     assert bench.main(["--work", str(tmp_path), "--out", str(out), "--boxes", "query", "--threads", "1"]) == 0
     blind = json.loads(out.read_text())
