@@ -5,8 +5,8 @@ with the true map, and what the worlds' rows add as re-ranker columns.
   group's share of the gap to the oracle in points.
 - :func:`drivable_agreement`: the re-ranker's ``tracked_off_steps`` (share of the tracked path's states with a
   footprint point off PIE's predicted drivable area) against the scorer's DAC of the same tracked path on the true
-  map (the worlds' DAC column): how many of the candidates the true map fails the BEV sees, and how many it fails
-  wrongly.
+  map: how many of the candidates the map fails the BEV sees, and how many it fails wrongly - against the real
+  scoring's DAC (after EPDMS's human filter) and against the raw geometry (the worlds' DAC column, no filter).
 - :func:`fits_with_worlds`: each of :data:`VARIANTS` appends some of the nine
   :data:`bench.reranker_ceilings.WORLD_KEYS` columns of both perceived worlds (constant velocity, route leads
   braking) to the re-ranker's features and refits it on the training scenes (``seeds`` fits each; mean test EPDMS,
@@ -50,17 +50,20 @@ def scene_kinds(work: Path) -> Dict[str, Dict[str, bool]]:
 
 
 def drivable_report(work: Path, test: Dict[str, np.ndarray], worlds: Dict[str, np.ndarray], chosen, n: int):
-    """:func:`bench.self_scoring_analysis.drivable_agreement` over all scenes and per site ({} without the tracked
-    columns)."""
-    from pie_agent.candidate_scorer import feature_layout
+    """:func:`drivable_agreement` over all scenes and per site ({} without the tracked columns), against two truths:
+    ``scored``, the candidates' DAC in the real scoring (after EPDMS's human filter: a scene where the human leaves
+    the drivable area too counts no candidate off), and ``true_map``, the raw geometry (the worlds' DAC, no filter)."""
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES, feature_layout
 
     if "tracked_off_steps" not in feature_layout(test["features"].shape[-1]):
         return {}
     kinds, tokens = scene_kinds(work), [str(t) for t in test["tokens"][:n]]
     sites = sorted({name for own in kinds.values() for name in own if name.startswith("site=")})
     groups = {"all": np.ones(n, bool), **{site: np.array([kinds[t][site] for t in tokens]) for site in sites}}
-    return drivable_agreement(test["features"][:n], worlds["perceived_cv"][..., DAC], groups,
-                              {name: chosen[name] for name in ("head", "learned", "oracle")})
+    picked = {name: chosen[name] for name in ("head", "learned", "oracle")}
+    scored = test["subscores"][:n][..., SUBSCORE_NAMES.index("drivable_area_compliance")]
+    return {"scored": drivable_agreement(test["features"][:n], scored, groups, picked),
+            "true_map": drivable_agreement(test["features"][:n], worlds["perceived_cv"][..., DAC], groups, picked)}
 
 
 def by_scene_kind(work: Path, tokens: List[str], picked: Dict[str, np.ndarray], subscores: Dict[str, np.ndarray],

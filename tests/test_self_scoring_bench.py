@@ -228,6 +228,9 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     assert variants["+perceived_worlds_dac"]["columns"] == ["perceived_cv/drivable_area_compliance",
                                                             "perceived_lead_brake/drivable_area_compliance"]
     assert result["by_scene_kind"] == {}  # no world/metadata/scenes.csv in this folder
+    for truth in ("scored", "true_map"):  # every candidate stays on the road: nothing for the BEV to find
+        agreement = result["drivable_agreement"][truth]["all"]
+        assert agreement["candidates"] == 2 * n and agreement["true_off"] == 0 and agreement["recall"] is None
     # the scored worlds were kept: a rerun reads them instead of scoring again
     saved = sorted(p.name for p in (runs / "candidates_t0" / "self_scoring").iterdir())
     assert saved == ["worlds_metric_cache_v2_dense_0.5_10.npz"]
