@@ -1,0 +1,143 @@
+"""Which vehicles does PIE's dense head miss? Recall of the test scenes' current vehicles by how many LiDAR returns
+fall in their box, by distance and by site, on a learning-bench work folder that bench/self_scoring.py has read.
+
+The dense vehicle head finds about 55 % of the validation vehicles at ~90 % precision, and as many on the training
+logs (bench/results/learning_bev_radius64_perception_lidar2_2000steps.json): not overfitting. A wider, deeper head
+trunk (``dense_head_channels=64``, ``dense_head_convs=2``) did not raise it, and the 3x3 peak window can merge at
+most the 9 % of vehicles with another centre in a neighbouring 2 m cell. This script asks whether the missed
+vehicles are the ones the LiDAR barely sees (occluded or far): per vehicle of the log's current frame (metric cache,
+ego frame, :func:`bench.self_scoring.vehicles_in_ego_frame`) the number of the current sweep's returns inside its
+box footprint between :data:`Z_RANGE`, and whether one of PIE's confident boxes (``perception.npz`` of the scored
+test set, sigmoid >= ``--threshold``) matches it (:func:`pie_agent.diagnostics.match_agents`, 2 m).
+
+    python bench/detection_visibility.py --work /work/learn25 --out bench/results/detection_visibility.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+Z_RANGE = (0.3, 3.0)  # m above the road plane (z = 0 in the ego frame): body returns, not the ground under a box
+RETURN_BINS = (0, 1, 10, 50, 200)  # bin edges of the returns per box: 0, 1-9, 10-49, 50-199, >= 200
+DISTANCE_BINS = (0.0, 16.0, 32.0, 48.0, 64.0)  # m from the ego rear axle
+AREA_BINS = (0.0, 9.0, 12.0)  # m^2 of the footprint: cars, large cars and vans, trucks and buses
+
+
+def returns_in_boxes(points: np.ndarray, boxes: np.ndarray, z_range: Sequence[float] = Z_RANGE) -> np.ndarray:
+    """(N, >=3) ego-frame LiDAR points and (V, 5) boxes [x, y, heading, length, width] -> (V,) int returns inside
+    each box footprint with z in ``z_range``."""
+    points = np.asarray(points, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    points = points[(points[:, 2] >= z_range[0]) & (points[:, 2] <= z_range[1]), :2]
+    d = points[None, :, :] - boxes[:, None, :2]  # (V, N, 2)
+    c, s = np.cos(boxes[:, 2:3]), np.sin(boxes[:, 2:3])
+    along, across = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+    inside = (np.abs(along) <= boxes[:, 3:4] / 2) & (np.abs(across) <= boxes[:, 4:5] / 2)
+    return inside.sum(axis=1)
+
+
+def recall_by(values: np.ndarray, found: np.ndarray, edges: Sequence[float], unit: str = "") -> Dict[str, Any]:
+    """(V,) values and (V,) bool found -> ``{bin label: {"vehicles", "found", "recall"}}`` over ``edges`` (the last
+    bin open)."""
+    values, found = np.asarray(values, dtype=np.float64), np.asarray(found, dtype=bool)
+    out = {}
+    for i, low in enumerate(edges):
+        high = edges[i + 1] if i + 1 < len(edges) else np.inf
+        mask = (values >= low) & (values < high)
+        label = f"{low:g}-{high:g}{unit}" if np.isfinite(high) else f">={low:g}{unit}"
+        out[label] = {"vehicles": int(mask.sum()), "found": int(found[mask].sum()),
+                      "recall": round(float(found[mask].mean()), 3) if mask.any() else None}
+    return out
+
+
+def scene_rows(work: Path, threshold: float) -> Dict[str, np.ndarray]:
+    """Per current-frame vehicle of every scored test scene: ``returns``, ``distance``, footprint ``area`` (m^2),
+    ``found`` and ``token``."""
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    from bench.self_scoring import vehicles_in_ego_frame
+    from navsim_ext.common.sensors import SensorConfig
+    from navsim_ext.compat import SceneLoader
+    from navsim_ext.pdm.cache import load_metric_cache
+    from pie_agent.diagnostics import match_agents
+    from pie_agent.pipeline import split_filter
+
+    path = work / "runs" / "candidates_t0" / "perception.npz"
+    if not path.is_file():
+        raise SystemExit(f"{path} is missing: run bench/self_scoring.py on {work} first (it writes it)")
+    with np.load(path) as saved:
+        tokens = [str(t) for t in saved["tokens"]]
+        states, logits = saved["dense_agent_states"], saved["dense_agent_labels"]
+    caches = {p.parent.name: p for p in (work / "runs" / "metric_cache_v2").glob("*/*/*/metric_cache.pkl")}
+    missing = [t for t in tokens if t not in caches]
+    if missing:
+        raise SystemExit(f"{work}/runs/metric_cache_v2: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    world = work / "world"
+    loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
+                         instantiate(split_filter(world, "test")),
+                         sensor_config=SensorConfig(**{**vars(SensorConfig.build_no_sensors()), "lidar_pc": True}))
+    rows: Dict[str, List] = {"returns": [], "distance": [], "area": [], "found": [], "token": []}
+    for i, token in enumerate(tqdm(tokens, desc="visibility", unit="scene")):
+        truth, _ = vehicles_in_ego_frame(load_metric_cache(caches[token]))
+        lidar = loader.get_agent_input_from_token(token).lidars[-1].lidar_pc
+        if lidar is None:
+            raise SystemExit(f"{token}: the current frame has no lidar_pc")
+        probability = 1.0 / (1.0 + np.exp(-logits[i]))
+        _, matched = match_agents(states[i][:, :2], probability, truth[:, :2], np.ones(len(truth), bool),
+                                  threshold=threshold)
+        found = np.zeros(len(truth), bool)
+        found[matched] = True
+        rows["returns"] += returns_in_boxes(np.asarray(lidar).T[:, :3], truth).tolist()
+        rows["distance"] += np.linalg.norm(truth[:, :2], axis=1).tolist()
+        rows["area"] += (truth[:, 3] * truth[:, 4]).tolist()
+        rows["found"] += found.tolist()
+        rows["token"] += [token] * len(truth)
+    return {key: np.asarray(value) for key, value in rows.items()}
+
+
+def main(argv: List[str] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", required=True, help="a bench/learning.py work folder self_scoring.py has read")
+    parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
+    parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "detection_visibility.json"))
+    args = parser.parse_args(argv)
+    from bench.self_scoring_analysis import scene_kinds
+
+    work = Path(args.work)
+    rows = scene_rows(work, args.threshold)
+    inside = rows["distance"] < DISTANCE_BINS[-1]  # the BEV square's inscribed circle: where the head can see
+    clear = (rows["distance"] < 32.0) & (rows["returns"] >= 10)  # near and well seen: nothing hides these
+    kinds = scene_kinds(work)
+    sites = sorted({name for own in kinds.values() for name in own if name.startswith("site=")})
+    by_site = {}
+    for site in sites:
+        mask = inside & np.array([kinds[t][site] for t in rows["token"]], dtype=bool)
+        by_site[site] = recall_by(rows["returns"][mask], rows["found"][mask], (0, 1, 10))
+    result = {"benchmark": "detection_visibility", "work": str(work), "threshold": args.threshold,
+              "z_range_m": list(Z_RANGE), "vehicles": int(inside.sum()),
+              "recall": round(float(rows["found"][inside].mean()), 3) if inside.any() else None,
+              "by_returns": recall_by(rows["returns"][inside], rows["found"][inside], RETURN_BINS),
+              "by_distance": recall_by(rows["distance"], rows["found"], DISTANCE_BINS, " m"),
+              "by_distance_with_10_returns_or_more": recall_by(rows["distance"][rows["returns"] >= 10],
+                                                               rows["found"][rows["returns"] >= 10], DISTANCE_BINS,
+                                                               " m"),
+              "by_footprint_within_32m_with_10_returns_or_more": recall_by(rows["area"][clear], rows["found"][clear],
+                                                                           AREA_BINS, " m2"),
+              "by_site_and_returns": by_site}
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    print(json.dumps({k: result[k] for k in ("vehicles", "recall", "by_returns", "by_distance")}, indent=1))
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
