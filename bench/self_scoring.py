@@ -21,8 +21,8 @@ the learned re-ranker picks 82.1 (session 22). This script asks what that rule k
 
 Every pick is scored by the candidate's real EPDMS (the learning bench's scored candidates), paired against the
 head and the learned re-ranker, and split by whether the scene has a route lead among the log's current objects and
-(:mod:`bench.self_scoring_analysis`) by site and manoeuvre; the BEV's drivable column is checked against the true
-map's DAC of the same tracked paths. PIE's predictions come from one seeded pass over the test scenes that must
+(:mod:`bench.self_scoring_analysis`) by site and manoeuvre; the BEV's drivable column is checked against the scoring's
+and the raw map's DAC of the same tracked paths. PIE's predictions come from one seeded pass over the test scenes that must
 reproduce the scored candidates (checked), kept as ``<work>/runs/candidates_<label>/perception.npz``; the scored
 worlds are kept under ``.../self_scoring/`` (a rerun with the same scenes, candidates and threshold reads them).
 
