@@ -6,7 +6,8 @@ freezes a learning-bench checkpoint, keeps the BEV feature its dense head reads 
 input of ``model.dense_agent_head``) for the training logs and the validation logs of the training run's own split,
 and trains dense heads on those fixed features alone for ``--epochs`` epochs (AdamW, cosine lr; seconds per epoch,
 where a joint PIE step takes ~1.7 s): the checkpoint's own head, continued, and a fresh head of the same shape.
-Recall and precision on the validation logs after each epoch (:class:`pie_agent.diagnostics.AgentDetection`, 2 m).
+Recall and precision on the validation logs, and on as many training samples, after each epoch
+(:class:`pie_agent.diagnostics.AgentDetection`, 2 m).
 If the heads climb well above the joint run's recall, the feature holds the vehicles and the joint training is too
 short for the head; if they stay, the backbone has to learn them.
 
@@ -70,17 +71,26 @@ def evaluate(head, features, targets, batch_size: int = 64) -> Dict[str, Any]:
 def train_head(head, train, val, epochs: int, lr: float, bev_radius: float, seed: int,
                batch_size: int = 16) -> List[Dict[str, Any]]:
     """AdamW (weight decay 0.01) on :func:`pie_agent.model.dense_agent_head.dense_agent_loss` over the fixed
-    ``train`` features, cosine lr from ``lr``; the validation detection after every epoch (epoch 0: before)."""
+    ``train`` features, cosine lr from ``lr``; after every epoch (epoch 0: before) the validation detection and the
+    recall / precision on as many training samples (``train_recall``, ``train_precision``: does it fit what it sees?)."""
     import torch
 
     from pie_agent.model.dense_agent_head import dense_agent_loss
 
     features, targets = train
+    every = max(1, len(features) // len(val[0]))  # as many training samples as validation ones, spread over the logs
+    seen = (features[::every][:len(val[0])], {k: v[::every][:len(val[0])] for k, v in targets.items()})
+
+    def measured(epoch: int, **extra) -> Dict[str, Any]:
+        on_train = evaluate(head, *seen)
+        return {"epoch": epoch, **extra, **evaluate(head, *val),
+                "train_recall": on_train["recall"], "train_precision": on_train["precision"]}
+
     generator = torch.Generator().manual_seed(seed)
     optimiser = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.01)
     steps = epochs * math.ceil(len(features) / batch_size)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda i: 0.5 * (1 + math.cos(math.pi * i / steps)))
-    history = [{"epoch": 0, **evaluate(head, *val)}]
+    history = [measured(0)]
     for epoch in range(1, epochs + 1):
         head.train()
         started, total = time.perf_counter(), 0.0
@@ -91,10 +101,11 @@ def train_head(head, train, val, epochs: int, lr: float, bev_radius: float, seed
             optimiser.step()
             schedule.step()
             total += float(loss.detach()) * len(batch)
-        history.append({"epoch": epoch, "train_loss": round(total / len(features), 4),
-                        "seconds": round(time.perf_counter() - started, 1), **evaluate(head, *val)})
+        history.append(measured(epoch, train_loss=round(total / len(features), 4),
+                                seconds=round(time.perf_counter() - started, 1)))
         print(f"epoch {epoch:3d}  loss {history[-1]['train_loss']:7.3f}  val recall {history[-1]['recall']}  "
-              f"precision {history[-1]['precision']}", flush=True)
+              f"precision {history[-1]['precision']}  training-sample recall {history[-1]['train_recall']}",
+              flush=True)
     return history
 
 

@@ -56,6 +56,7 @@ def test_a_head_trained_on_fixed_features_learns_what_they_show():
                                seed=0)
     assert [h["epoch"] for h in history] == list(range(21)) and history[0]["recall"] == 0.0  # the 1 % prior
     assert history[-1]["recall"] >= 0.9 and history[-1]["train_loss"] < history[1]["train_loss"]
+    assert history[0]["train_recall"] == 0.0 and history[-1]["train_recall"] >= 0.9
 
 
 def test_bad_arguments_and_a_checkpoint_without_the_dense_head_are_refused(tmp_path):
