@@ -25,8 +25,6 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
