@@ -69,7 +69,8 @@ def drivable_report(work: Path, test: Dict[str, np.ndarray], worlds: Dict[str, n
 def by_scene_kind(work: Path, tokens: List[str], picked: Dict[str, np.ndarray], subscores: Dict[str, np.ndarray],
                   names=BREAKDOWN) -> Dict[str, Any]:
     """Mean EPDMS, DAC, NC and EP of the picks ``names`` per site and manoeuvre of the synthetic world's
-    ``metadata/scenes.csv`` (absent: {}), with each group's share of the gap to the oracle in points."""
+    ``metadata/scenes.csv`` (absent: {}), with each group's share of the gap to the oracle in points (``names`` must
+    hold ``oracle``); ``picked`` (N,) EPDMS and ``subscores`` N sub-score dicts per pick, in ``tokens`` order."""
     from navsim_ext.synthetic.scene_breakdown import scores_by_label
 
     kinds = scene_kinds(work)
@@ -78,8 +79,7 @@ def by_scene_kind(work: Path, tokens: List[str], picked: Dict[str, np.ndarray], 
     metrics = ("drivable_area_compliance", "no_at_fault_collisions", "ego_progress")
     scores = {name: {t: {"score": float(picked[name][i]), **{m: float(subscores[name][i][m]) for m in metrics}}
                      for i, t in enumerate(tokens)} for name in names if name in picked}
-    return scores_by_label(kinds, scores, ("score", *metrics), reference="oracle",
-                           with_none=False)
+    return scores_by_label(kinds, scores, ("score", *metrics), reference="oracle", with_none=False)
 
 
 def fits_with_worlds(train: Dict[str, np.ndarray], test: Dict[str, np.ndarray], train_worlds: Dict[str, np.ndarray],
