@@ -110,18 +110,14 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "detection_visibility.json"))
     args = parser.parse_args(argv)
-    from bench.self_scoring_analysis import scene_kinds
+    from bench.self_scoring_analysis import scene_kinds, site_masks
 
     work = Path(args.work)
     rows = scene_rows(work, args.threshold)
     inside = rows["distance"] < DISTANCE_BINS[-1]  # the BEV square's inscribed circle: where the head can see
     clear = (rows["distance"] < 32.0) & (rows["returns"] >= 10)  # near and well seen: nothing hides these
-    kinds = scene_kinds(work)
-    sites = sorted({name for own in kinds.values() for name in own if name.startswith("site=")})
-    by_site = {}
-    for site in sites:
-        mask = inside & np.array([kinds[t][site] for t in rows["token"]], dtype=bool)
-        by_site[site] = recall_by(rows["returns"][mask], rows["found"][mask], (0, 1, 10))
+    by_site = {site: recall_by(rows["returns"][inside & mask], rows["found"][inside & mask], (0, 1, 10))
+               for site, mask in site_masks(scene_kinds(work), list(rows["token"])).items()}
     result = {"benchmark": "detection_visibility", "work": str(work), "threshold": args.threshold,
               "z_range_m": list(Z_RANGE), "vehicles": int(inside.sum()),
               "recall": round(float(rows["found"][inside].mean()), 3) if inside.any() else None,

@@ -49,6 +49,12 @@ def scene_kinds(work: Path) -> Dict[str, Dict[str, bool]]:
     return read_scene_kinds(work / "world") if (work / "world" / "metadata" / "scenes.csv").is_file() else {}
 
 
+def site_masks(kinds: Dict[str, Dict[str, bool]], tokens: List[str]) -> Dict[str, np.ndarray]:
+    """``{"site=<value>": (len(tokens),) bool}`` of :func:`scene_kinds` for these tokens, in order ({} without)."""
+    sites = sorted({name for own in kinds.values() for name in own if name.startswith("site=")})
+    return {site: np.array([kinds[t][site] for t in tokens], dtype=bool) for site in sites}
+
+
 def drivable_report(work: Path, test: Dict[str, np.ndarray], worlds: Dict[str, np.ndarray], chosen, n: int):
     """:func:`drivable_agreement` over all scenes and per site ({} without the tracked columns), against two truths:
     ``scored``, the candidates' DAC in the real scoring (after EPDMS's human filter: a scene where the human leaves
@@ -57,9 +63,7 @@ def drivable_report(work: Path, test: Dict[str, np.ndarray], worlds: Dict[str, n
 
     if "tracked_off_steps" not in feature_layout(test["features"].shape[-1]):
         return {}
-    kinds, tokens = scene_kinds(work), [str(t) for t in test["tokens"][:n]]
-    sites = sorted({name for own in kinds.values() for name in own if name.startswith("site=")})
-    groups = {"all": np.ones(n, bool), **{site: np.array([kinds[t][site] for t in tokens]) for site in sites}}
+    groups = {"all": np.ones(n, bool), **site_masks(scene_kinds(work), [str(t) for t in test["tokens"][:n]])}
     picked = {name: chosen[name] for name in ("head", "learned", "oracle")}
     scored = test["subscores"][:n][..., SUBSCORE_NAMES.index("drivable_area_compliance")]
     return {"scored": drivable_agreement(test["features"][:n], scored, groups, picked),
@@ -151,5 +155,5 @@ def columns_of(spec: Optional[Tuple]) -> List[str]:
     return [] if spec is None else [f"{w}/{WORLD_KEYS[c]}" for w in spec[0] for c in spec[1]]
 
 
-__all__ = ["VARIANTS", "BREAKDOWN", "scene_kinds", "by_scene_kind", "drivable_report", "drivable_agreement",
+__all__ = ["VARIANTS", "BREAKDOWN", "scene_kinds", "site_masks", "by_scene_kind", "drivable_report", "drivable_agreement",
            "fits_with_worlds", "columns_of"]
