@@ -5,6 +5,11 @@ Frame ``(H, W)`` (128 x 256 in the paper): row = x / pixel (0 .. bev_radius ahea
 Classes, later ones painted over earlier ones: 0 background, 1 road (LANE + INTERSECTION polygons),
 2 walkways, 3 centre lines (LANE + LANE_CONNECTOR baseline paths, 0.5 m wide), 4 static objects, 5 vehicles,
 6 pedestrians (boxes of the current frame's annotations). The map is ours (``navsim_ext.maps``) or nuPlan's.
+
+``road_target="drivable_area"`` (:data:`ROAD_TARGETS`, not Transfuser's) paints the walkways first and then, as
+road, the layers the PDM scorer's DAC accepts (ROADBLOCK, INTERSECTION, CARPARK_AREA): where a walkway polygon
+overlaps an intersection (a corner the right-turn connectors cut) or a lane edge, the pixel stays road, so the
+road class is the scorer's drivable area and a drivable check on it agrees with DAC.
 """
 from __future__ import annotations
 
@@ -18,6 +23,9 @@ from navsim_ext.maps.queries import VectorMapAPI
 ROAD, WALKWAY, CENTERLINE, STATIC_OBJECT, VEHICLE, PEDESTRIAN = 1, 2, 3, 4, 5, 6
 BEV_CLASS_NAMES = ("background", "road", "walkway", "centerline", "static_object", "vehicle", "pedestrian")
 MAP_POLYGON_CLASSES = ((ROAD, ("LANE", "INTERSECTION")), (WALKWAY, ("WALKWAYS",)))
+# polygon classes in paint order per road target; "drivable_area": DAC's layers (navsim-interface.md, NON_DRIVABLE_AREA)
+ROAD_TARGETS = {"transfuser": MAP_POLYGON_CLASSES,
+                "drivable_area": ((WALKWAY, ("WALKWAYS",)), (ROAD, ("ROADBLOCK", "INTERSECTION", "CARPARK_AREA")))}
 MAP_LINE_CLASSES = ((CENTERLINE, ("LANE", "LANE_CONNECTOR")),)
 BOX_CLASSES = (
     (STATIC_OBJECT, ("czone_sign", "barrier", "traffic_cone", "generic_object")),
@@ -93,14 +101,24 @@ class MapGeometryAdapter:
         return np.asarray(line.coords)[:, :2]
 
 
-def rasterize_map(map_api, ego_pose: Sequence[float], frame: Tuple[int, int], radius: float) -> np.ndarray:
-    """(H, W) int64 class map of the map layers around the global ``ego_pose`` (classes 1..3)."""
+def polygon_classes(road_target: str) -> Tuple:
+    """The ``(label, layers)`` polygon classes of a :data:`ROAD_TARGETS` name in paint order; ValueError naming it."""
+    if road_target not in ROAD_TARGETS:
+        raise ValueError(f"BEV road target {road_target!r}: must be one of {sorted(ROAD_TARGETS)}")
+    return ROAD_TARGETS[road_target]
+
+
+def rasterize_map(map_api, ego_pose: Sequence[float], frame: Tuple[int, int], radius: float,
+                  road_target: str = "transfuser") -> np.ndarray:
+    """(H, W) int64 class map of the map layers around the global ``ego_pose`` (classes 1..3); ``road_target``
+    picks which layers are road and whether walkways paint over it (:data:`ROAD_TARGETS`)."""
+    polygons = polygon_classes(road_target)
     canvas = np.zeros(frame, dtype=np.int64)
     adapter = MapGeometryAdapter(map_api)
     thickness = max(1, int(round(CENTERLINE_WIDTH_M * frame[0] / radius)))
-    all_layers = {n for _, names in MAP_POLYGON_CLASSES + MAP_LINE_CLASSES for n in names}
+    all_layers = {n for _, names in polygons + MAP_LINE_CLASSES for n in names}
     found = adapter.proximal(ego_pose[:2], radius, sorted(all_layers))
-    for label, layers in MAP_POLYGON_CLASSES:
+    for label, layers in polygons:
         mask = np.zeros(frame, dtype=np.uint8)
         for layer in layers:
             for obj in found[layer]:
@@ -133,12 +151,13 @@ def rasterize_boxes(canvas: np.ndarray, boxes: np.ndarray, names: Sequence[str],
 
 
 def bev_semantic_map(map_api, ego_pose: Sequence[float], boxes: np.ndarray, names: Sequence[str],
-                     frame: Tuple[int, int], radius: float) -> np.ndarray:
+                     frame: Tuple[int, int], radius: float, road_target: str = "transfuser") -> np.ndarray:
     """The full (H, W) int64 target: map classes (if ``map_api`` is not None) then annotation boxes."""
-    canvas = rasterize_map(map_api, ego_pose, frame, radius) if map_api is not None \
+    polygon_classes(road_target)  # a bad name fails with or without a map
+    canvas = rasterize_map(map_api, ego_pose, frame, radius, road_target) if map_api is not None \
         else np.zeros(frame, dtype=np.int64)
     return rasterize_boxes(canvas, boxes, names, radius)
 
 
-__all__ = ["bev_semantic_map", "rasterize_map", "rasterize_boxes", "ego_to_pixel", "global_to_ego", "box_corners",
+__all__ = ["bev_semantic_map", "rasterize_map", "polygon_classes", "ROAD_TARGETS", "rasterize_boxes", "ego_to_pixel", "global_to_ego", "box_corners",
            "MapGeometryAdapter", "BEV_CLASS_NAMES"]

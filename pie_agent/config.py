@@ -134,6 +134,9 @@ class PIEConfig:
     # order); None = unweighted (Transfuser's). Vehicles cover a few pixels and the unweighted head never paints them
     bev_class_weights: Optional[Tuple[float, ...]] = None
     num_bev_classes: int = 7
+    # which map layers the BEV target calls road (pie_agent.bev_semantic.ROAD_TARGETS): "transfuser" (LANE +
+    # INTERSECTION, walkways painted over them) or "drivable_area" (DAC's layers, painted over the walkways)
+    bev_road_target: str = "transfuser"
     bev_semantic_height: int = 128
     bev_semantic_width: int = 256
     velocity_weight: float = 1.0  # lambda_v (not given in the paper)
@@ -206,6 +209,10 @@ class PIEConfig:
             bad("inference_start_timestep", "timesteps must lie inside the schedule")
         if self.anchor_path is not None and not isinstance(self.anchor_path, str):
             bad("anchor_path", "must be a path string or None")
+        from pie_agent.bev_semantic import ROAD_TARGETS  # here, not at the top: config stays importable alone
+
+        if self.bev_road_target not in ROAD_TARGETS:
+            bad("bev_road_target", f"must be one of {sorted(ROAD_TARGETS)}")
         if self.bev_class_weights is not None:
             try:
                 weights = tuple(float(w) for w in self.bev_class_weights)

@@ -71,8 +71,9 @@ class PIETargetBuilder(AbstractTargetBuilder):
 
     def get_unique_name(self) -> str:
         c = self._config
+        road = "" if c.bev_road_target == "transfuser" else f"_{c.bev_road_target}"  # old caches keep their name
         return (f"pie_target_p{c.num_poses}_n{c.num_bounding_boxes}_bev{c.bev_semantic_height}x"
-                f"{c.bev_semantic_width}r{c.bev_radius:g}")
+                f"{c.bev_semantic_width}r{c.bev_radius:g}{road}")
 
     def _map_api(self, scene: Scene):
         if self._require_map:
@@ -95,7 +96,7 @@ class PIETargetBuilder(AbstractTargetBuilder):
         states, labels, velocities = select_vehicles(annotations.boxes, annotations.names, annotations.velocity_3d,
                                                      c.num_bounding_boxes, c.bev_radius)
         semantic = bev_semantic_map(self._map_api(scene), current.ego_status.ego_pose, annotations.boxes,
-                                    annotations.names, c.bev_semantic_frame, c.bev_radius)
+                                    annotations.names, c.bev_semantic_frame, c.bev_radius, c.bev_road_target)
         return {
             "trajectory": torch.from_numpy(poses),
             "agent_states": torch.from_numpy(states),

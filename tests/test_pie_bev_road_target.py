@@ -1,0 +1,91 @@
+"""``PIEConfig.bev_road_target``: Transfuser's road class against the PDM scorer's drivable area.
+
+The synthetic intersections' sidewalks reach into the intersection polygon (the hull of the turning connectors).
+Transfuser's order paints those pixels walkway; DAC accepts them. ``drivable_area`` must paint exactly DAC's
+layers as road (up to the pixel grid), and the target builder's cache name must tell the two apart.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import Point
+
+from navsim_ext.maps.queries import VectorMapAPI
+from navsim_ext.synthetic import MAP_NAMES, build_town
+from pie_agent import PIEConfig
+from pie_agent.bev_semantic import CENTERLINE, ROAD, WALKWAY, rasterize_map
+from pie_agent.targets import PIETargetBuilder
+
+FRAME, RADIUS = (128, 256), 64.0  # 0.5 m pixels
+DAC_LAYERS = ("ROADBLOCK", "INTERSECTION", "CARPARK_AREA")
+
+
+def _site(vector_map, kind: str) -> dict:
+    return next(site for site in vector_map.metadata["sites"] if site["kind"] == kind)
+
+
+def _pixel_centres_global(pose) -> np.ndarray:
+    """(H, W, 2) global xy of every pixel centre of the BEV frame around ``pose`` (pie_agent.bev_semantic frame)."""
+    rows, cols = np.meshgrid(np.arange(FRAME[0]), np.arange(FRAME[1]), indexing="ij")
+    x = (rows + 0.5) * RADIUS / FRAME[0]
+    y = (cols + 0.5 - FRAME[1] / 2.0) * (2.0 * RADIUS / FRAME[1])
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return np.stack([pose[0] + c * x - s * y, pose[1] + s * x + c * y], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def town():
+    vector_map = build_town(MAP_NAMES[0])
+    return vector_map, VectorMapAPI(vector_map)
+
+
+def test_walkway_corners_of_an_intersection_are_road_only_in_the_drivable_target(town):
+    vector_map, api = town
+    site = _site(vector_map, "intersection4")
+    junction = vector_map.areas[site["intersection_id"]].shape
+    walkways = shapely.union_all([a.shape for a in vector_map.areas.values() if a.layer == "WALKWAYS"])
+    overlap = junction.intersection(walkways).buffer(-0.75)  # well inside both: no pixel-edge effects
+    assert overlap.area > 1.0, "the synthetic junction no longer overlaps its sidewalks: rewrite this test"
+    point = np.asarray(overlap.representative_point().coords[0])
+    pose = (point[0] - 20.0, point[1], 0.0)  # the point 20 m ahead on the centre column
+    pixel = (int(20.0 * FRAME[0] / RADIUS), FRAME[1] // 2)
+    transfuser = rasterize_map(api, pose, FRAME, RADIUS, "transfuser")
+    drivable = rasterize_map(api, pose, FRAME, RADIUS, "drivable_area")
+    assert transfuser[pixel] == WALKWAY
+    assert drivable[pixel] in (ROAD, CENTERLINE)
+
+
+@pytest.mark.parametrize("kind", ["intersection4", "intersection3", "carpark", "curve"])
+def test_drivable_target_road_is_the_scorer_drivable_area(town, kind):
+    vector_map, api = town
+    site = _site(vector_map, kind)
+    origin = np.asarray(site["origin"], dtype=float)
+    pose = (origin[0] - 25.0, origin[1] - 3.0, 0.3)
+    found = api.get_proximal_map_objects(pose[:2], 2 * RADIUS, DAC_LAYERS)
+    dac = shapely.union_all([api.polygon(obj) for layer in DAC_LAYERS for obj in found[layer]])
+    canvas = rasterize_map(api, pose, FRAME, RADIUS, "drivable_area")
+    road = np.isin(canvas, (ROAD, CENTERLINE))
+    centres = _pixel_centres_global(pose)
+    deep_inside = shapely.contains_xy(dac.buffer(-0.75), centres[..., 0], centres[..., 1])
+    far_outside = ~shapely.contains_xy(dac.buffer(0.75), centres[..., 0], centres[..., 1])
+    assert deep_inside.sum() > 1000
+    assert road[deep_inside].all(), f"{kind}: {int((~road[deep_inside]).sum())} drivable pixels not painted road"
+    assert not road[far_outside & (canvas != CENTERLINE)].any(), f"{kind}: road painted off the drivable area"
+    # Transfuser's target is the one that disagrees at junctions (their sidewalks paint over the corners)
+    transfuser = np.isin(rasterize_map(api, pose, FRAME, RADIUS, "transfuser"), (ROAD, CENTERLINE))
+    if kind.startswith("intersection"):
+        assert not transfuser[deep_inside].all()
+
+
+def test_bad_road_target_is_refused_by_name():
+    with pytest.raises(ValueError, match="bev_road_target"):
+        PIEConfig.small(bev_road_target="lanes")
+    with pytest.raises(ValueError, match="'lanes'"):
+        rasterize_map(None, (0.0, 0.0, 0.0), FRAME, RADIUS, "lanes")
+
+
+def test_target_cache_name_tells_the_road_targets_apart():
+    default = PIETargetBuilder(config=PIEConfig.small()).get_unique_name()
+    drivable = PIETargetBuilder(config=PIEConfig.small(bev_road_target="drivable_area")).get_unique_name()
+    assert default != drivable and drivable.startswith(default) and "drivable_area" in drivable
