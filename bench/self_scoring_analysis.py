@@ -121,6 +121,16 @@ def fits_with_worlds(train: Dict[str, np.ndarray], test: Dict[str, np.ndarray], 
     return {"train_scenes": m, "variants": out}
 
 
+def off_road_agreement(flagged: np.ndarray, true_off: np.ndarray) -> Dict[str, Any]:
+    """Same-shape bool arrays: a check's off-road calls and the truth's -> ``candidates``, ``true_off``,
+    ``bev_off`` (flagged), ``both``, ``recall`` (both / true_off) and ``precision`` (both / flagged), None on 0 / 0."""
+    flagged, true_off = np.asarray(flagged, dtype=bool), np.asarray(true_off, dtype=bool)
+    both = int((flagged & true_off).sum())
+    return {"candidates": int(flagged.size), "true_off": int(true_off.sum()), "bev_off": int(flagged.sum()),
+            "both": both, "recall": round(both / true_off.sum(), 3) if true_off.sum() else None,
+            "precision": round(both / flagged.sum(), 3) if flagged.sum() else None}
+
+
 def drivable_agreement(features: np.ndarray, true_dac: np.ndarray, groups: Dict[str, np.ndarray],
                        picked: Optional[Dict[str, np.ndarray]] = None) -> Dict[str, Any]:
     """(N, K, F) re-ranker features with the tracked columns, (N, K) true-map DAC of the same tracked paths (NaN:
@@ -134,13 +144,7 @@ def drivable_agreement(features: np.ndarray, true_dac: np.ndarray, groups: Dict[
         raise ValueError(f"drivable_agreement: a {features.shape[-1]}-column layout has no tracked_off_steps")
     bev_off = features[..., layout.index("tracked_off_steps")] > 0
     true_off = np.nan_to_num(true_dac, nan=1.0) < 0.5
-
-    def counts(bev: np.ndarray, true: np.ndarray) -> Dict[str, Any]:
-        both = int((bev & true).sum())
-        return {"candidates": int(bev.size), "true_off": int(true.sum()), "bev_off": int(bev.sum()), "both": both,
-                "recall": round(both / true.sum(), 3) if true.sum() else None,
-                "precision": round(both / bev.sum(), 3) if bev.sum() else None}
-
+    counts = off_road_agreement
     rows = np.arange(len(bev_off))
     out = {}
     for name, mask in groups.items():
@@ -156,4 +160,4 @@ def columns_of(spec: Optional[Tuple]) -> List[str]:
 
 
 __all__ = ["VARIANTS", "BREAKDOWN", "scene_kinds", "site_masks", "by_scene_kind", "drivable_report", "drivable_agreement",
-           "fits_with_worlds", "columns_of"]
+           "off_road_agreement", "fits_with_worlds", "columns_of"]
