@@ -144,13 +144,12 @@ def drivable_agreement(features: np.ndarray, true_dac: np.ndarray, groups: Dict[
         raise ValueError(f"drivable_agreement: a {features.shape[-1]}-column layout has no tracked_off_steps")
     bev_off = features[..., layout.index("tracked_off_steps")] > 0
     true_off = np.nan_to_num(true_dac, nan=1.0) < 0.5
-    counts = off_road_agreement
     rows = np.arange(len(bev_off))
     out = {}
     for name, mask in groups.items():
-        out[name] = counts(bev_off[mask], true_off[mask])
+        out[name] = off_road_agreement(bev_off[mask], true_off[mask])
         for pick, index in (picked or {}).items():
-            out[name][f"{pick}_pick"] = counts(bev_off[rows, index][mask], true_off[rows, index][mask])
+            out[name][f"{pick}_pick"] = off_road_agreement(bev_off[rows, index][mask], true_off[rows, index][mask])
     return out
 
 

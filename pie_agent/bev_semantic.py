@@ -9,7 +9,8 @@ Classes, later ones painted over earlier ones: 0 background, 1 road (LANE + INTE
 ``road_target="drivable_area"`` (:data:`ROAD_TARGETS`, not Transfuser's) paints the walkways first and then, as
 road, the layers the PDM scorer's DAC accepts (ROADBLOCK, INTERSECTION, CARPARK_AREA): where a walkway polygon
 overlaps an intersection (a corner the right-turn connectors cut) or a lane edge, the pixel stays road, so the
-road class is the scorer's drivable area and a drivable check on it agrees with DAC.
+road class is the scorer's drivable area up to the pixel grid (cv2 fills every pixel a boundary touches: painted
+last, the road reaches up to one pixel past the kerb; docs/pie_agent.md, Targets).
 """
 from __future__ import annotations
 
@@ -159,5 +160,5 @@ def bev_semantic_map(map_api, ego_pose: Sequence[float], boxes: np.ndarray, name
     return rasterize_boxes(canvas, boxes, names, radius)
 
 
-__all__ = ["bev_semantic_map", "rasterize_map", "polygon_classes", "ROAD_TARGETS", "rasterize_boxes", "ego_to_pixel", "global_to_ego", "box_corners",
-           "MapGeometryAdapter", "BEV_CLASS_NAMES"]
+__all__ = ["bev_semantic_map", "rasterize_map", "polygon_classes", "ROAD_TARGETS", "rasterize_boxes", "ego_to_pixel",
+           "global_to_ego", "box_corners", "MapGeometryAdapter", "BEV_CLASS_NAMES"]
