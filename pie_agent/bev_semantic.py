@@ -10,7 +10,8 @@ Classes, later ones painted over earlier ones: 0 background, 1 road (LANE + INTE
 road, the layers the PDM scorer's DAC accepts (ROADBLOCK, INTERSECTION, CARPARK_AREA): where a walkway polygon
 overlaps an intersection (a corner the right-turn connectors cut) or a lane edge, the pixel stays road, so the
 road class is the scorer's drivable area up to the pixel grid (cv2 fills every pixel a boundary touches: painted
-last, the road reaches up to one pixel past the kerb; docs/pie_agent.md, Targets).
+last, the road reaches up to one pixel past the kerb; docs/pie_agent.md, Targets). ``drivable_area_exact`` paints
+the same classes by pixel centre (:data:`PIXEL_CENTRE_TARGETS`): a pixel is road iff its centre lies in DAC's layers.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from typing import Iterable, List, Sequence, Tuple
 
 import cv2
 import numpy as np
+import shapely
 
 from navsim_ext.maps.queries import VectorMapAPI
 
@@ -25,8 +27,12 @@ ROAD, WALKWAY, CENTERLINE, STATIC_OBJECT, VEHICLE, PEDESTRIAN = 1, 2, 3, 4, 5, 6
 BEV_CLASS_NAMES = ("background", "road", "walkway", "centerline", "static_object", "vehicle", "pedestrian")
 MAP_POLYGON_CLASSES = ((ROAD, ("LANE", "INTERSECTION")), (WALKWAY, ("WALKWAYS",)))
 # polygon classes in paint order per road target; "drivable_area": DAC's layers (navsim-interface.md, NON_DRIVABLE_AREA)
-ROAD_TARGETS = {"transfuser": MAP_POLYGON_CLASSES,
-                "drivable_area": ((WALKWAY, ("WALKWAYS",)), (ROAD, ("ROADBLOCK", "INTERSECTION", "CARPARK_AREA")))}
+DRIVABLE_POLYGON_CLASSES = ((WALKWAY, ("WALKWAYS",)), (ROAD, ("ROADBLOCK", "INTERSECTION", "CARPARK_AREA")))
+ROAD_TARGETS = {"transfuser": MAP_POLYGON_CLASSES, "drivable_area": DRIVABLE_POLYGON_CLASSES,
+                "drivable_area_exact": DRIVABLE_POLYGON_CLASSES}
+# targets whose polygons cover a pixel iff its centre lies inside (cv2.fillPoly takes every pixel a boundary touches,
+# up to one pixel past the edge: half a metre of kerb at bev_radius 64)
+PIXEL_CENTRE_TARGETS = ("drivable_area_exact",)
 MAP_LINE_CLASSES = ((CENTERLINE, ("LANE", "LANE_CONNECTOR")),)
 BOX_CLASSES = (
     (STATIC_OBJECT, ("czone_sign", "barrier", "traffic_cone", "generic_object")),
@@ -102,6 +108,21 @@ class MapGeometryAdapter:
         return np.asarray(line.coords)[:, :2]
 
 
+def pixel_centres(frame: Tuple[int, int], radius: float) -> np.ndarray:
+    """(H, W, 2) ego-frame metres of every pixel centre of the BEV frame (the inverse of :func:`ego_to_pixel`)."""
+    height, width = frame
+    rows, columns = np.meshgrid(np.arange(height) + 0.5, np.arange(width) + 0.5, indexing="ij")
+    return np.stack([rows * radius / height, (columns - width / 2.0) * (2.0 * radius / width)], axis=-1)
+
+
+def centres_inside(rings: Sequence[np.ndarray], centres: np.ndarray) -> np.ndarray:
+    """(K, 2) ego-frame rings and (H, W, 2) pixel centres -> (H, W) bool: the centre lies inside a ring's polygon."""
+    polygons = [shapely.Polygon(ring).buffer(0) for ring in rings if len(ring) >= 3]
+    if not polygons:
+        return np.zeros(centres.shape[:2], dtype=bool)
+    return shapely.contains_xy(shapely.union_all(polygons), centres[..., 0], centres[..., 1])
+
+
 def polygon_classes(road_target: str) -> Tuple:
     """The ``(label, layers)`` polygon classes of a :data:`ROAD_TARGETS` name in paint order; ValueError naming it."""
     if road_target not in ROAD_TARGETS:
@@ -119,12 +140,16 @@ def rasterize_map(map_api, ego_pose: Sequence[float], frame: Tuple[int, int], ra
     thickness = max(1, int(round(CENTERLINE_WIDTH_M * frame[0] / radius)))
     all_layers = {n for _, names in polygons + MAP_LINE_CLASSES for n in names}
     found = adapter.proximal(ego_pose[:2], radius, sorted(all_layers))
+    centres = pixel_centres(frame, radius) if road_target in PIXEL_CENTRE_TARGETS else None
     for label, layers in polygons:
-        mask = np.zeros(frame, dtype=np.uint8)
-        for layer in layers:
-            for obj in found[layer]:
-                for ring in adapter.polygon_rings(obj):
-                    cv2.fillPoly(mask, [ego_to_pixel(global_to_ego(ring, ego_pose), frame, radius)], 1)
+        rings = [global_to_ego(ring, ego_pose) for layer in layers for obj in found[layer]
+                 for ring in adapter.polygon_rings(obj)]
+        if centres is not None:
+            mask = centres_inside(rings, centres)
+        else:
+            mask = np.zeros(frame, dtype=np.uint8)
+            for ring in rings:
+                cv2.fillPoly(mask, [ego_to_pixel(ring, frame, radius)], 1)
         canvas[mask > 0] = label
     for label, layers in MAP_LINE_CLASSES:
         mask = np.zeros(frame, dtype=np.uint8)
@@ -160,5 +185,6 @@ def bev_semantic_map(map_api, ego_pose: Sequence[float], boxes: np.ndarray, name
     return rasterize_boxes(canvas, boxes, names, radius)
 
 
-__all__ = ["bev_semantic_map", "rasterize_map", "polygon_classes", "ROAD_TARGETS", "rasterize_boxes", "ego_to_pixel",
+__all__ = ["bev_semantic_map", "rasterize_map", "polygon_classes", "ROAD_TARGETS", "pixel_centres",
+           "centres_inside", "rasterize_boxes", "ego_to_pixel",
            "global_to_ego", "box_corners", "MapGeometryAdapter", "BEV_CLASS_NAMES"]

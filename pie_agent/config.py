@@ -135,7 +135,8 @@ class PIEConfig:
     bev_class_weights: Optional[Tuple[float, ...]] = None
     num_bev_classes: int = 7
     # which map layers the BEV target calls road (pie_agent.bev_semantic.ROAD_TARGETS): "transfuser" (LANE +
-    # INTERSECTION, walkways painted over them) or "drivable_area" (DAC's layers, painted over the walkways)
+    # INTERSECTION, walkways painted over them), "drivable_area" (DAC's layers, painted over the walkways) or
+    # "drivable_area_exact" (the same, a pixel road iff its centre lies in them)
     bev_road_target: str = "transfuser"
     bev_semantic_height: int = 128
     bev_semantic_width: int = 256

@@ -1,8 +1,9 @@
 """``PIEConfig.bev_road_target``: Transfuser's road class against the PDM scorer's drivable area.
 
 The synthetic intersections' sidewalks reach into the intersection polygon (the hull of the turning connectors).
-Transfuser's order paints those pixels walkway; DAC accepts them. ``drivable_area`` must paint exactly DAC's
-layers as road (up to the pixel grid), and the target builder's cache name must tell the two apart.
+Transfuser's order paints those pixels walkway; DAC accepts them. ``drivable_area`` must paint DAC's layers as road
+(up to the pixel grid), ``drivable_area_exact`` exactly the pixels whose centre lies in them, and the target
+builder's cache name must tell the targets apart.
 """
 from __future__ import annotations
 
@@ -51,9 +52,9 @@ def test_walkway_corners_of_an_intersection_are_road_only_in_the_drivable_target
     pose = (point[0] - 20.0, point[1], 0.0)  # the point 20 m ahead on the centre column
     pixel = (int(20.0 * FRAME[0] / RADIUS), FRAME[1] // 2)
     transfuser = rasterize_map(api, pose, FRAME, RADIUS, "transfuser")
-    drivable = rasterize_map(api, pose, FRAME, RADIUS, "drivable_area")
     assert transfuser[pixel] == WALKWAY
-    assert drivable[pixel] in (ROAD, CENTERLINE)
+    for target in ("drivable_area", "drivable_area_exact"):
+        assert rasterize_map(api, pose, FRAME, RADIUS, target)[pixel] in (ROAD, CENTERLINE), target
 
 
 @pytest.mark.parametrize("kind", ["intersection4", "intersection3", "carpark", "curve"])
@@ -78,6 +79,24 @@ def test_drivable_target_road_is_the_scorer_drivable_area(town, kind):
         assert not transfuser[deep_inside].all()
 
 
+@pytest.mark.parametrize("kind", ["intersection4", "straight", "carpark"])
+def test_exact_target_paints_road_iff_the_pixel_centre_is_in_the_drivable_area(town, kind):
+    vector_map, api = town
+    origin = np.asarray(_site(vector_map, kind)["origin"], dtype=float)
+    pose = (origin[0] - 25.0, origin[1] + 1.0, -0.4)
+    found = api.get_proximal_map_objects(pose[:2], 2 * RADIUS, DAC_LAYERS)
+    dac = shapely.union_all([api.polygon(obj) for layer in DAC_LAYERS for obj in found[layer]])
+    centres = _pixel_centres_global(pose)
+    inside = shapely.contains_xy(dac, centres[..., 0], centres[..., 1])
+    exact = rasterize_map(api, pose, FRAME, RADIUS, "drivable_area_exact")
+    assert inside.any() and not inside.all()
+    assert inside[exact == ROAD].all()  # no road pixel whose centre is off the drivable area
+    assert np.isin(exact[inside], (ROAD, CENTERLINE)).all()  # every pixel whose centre is on it is road
+    # the boundary-inclusive fill paints road past the edge: the reason for the exact target
+    filled = rasterize_map(api, pose, FRAME, RADIUS, "drivable_area")
+    assert (filled == ROAD).sum() > (exact == ROAD).sum()
+
+
 def test_bad_road_target_is_refused_by_name():
     with pytest.raises(ValueError, match="bev_road_target"):
         PIEConfig.small(bev_road_target="lanes")
@@ -88,4 +107,5 @@ def test_bad_road_target_is_refused_by_name():
 def test_target_cache_name_tells_the_road_targets_apart():
     default = PIETargetBuilder(config=PIEConfig.small()).get_unique_name()
     drivable = PIETargetBuilder(config=PIEConfig.small(bev_road_target="drivable_area")).get_unique_name()
-    assert default != drivable and drivable.startswith(default) and "drivable_area" in drivable
+    exact = PIETargetBuilder(config=PIEConfig.small(bev_road_target="drivable_area_exact")).get_unique_name()
+    assert len({default, drivable, exact}) == 3 and drivable.startswith(default) and exact.endswith("_exact")
