@@ -32,16 +32,14 @@ def off_states(semantic: np.ndarray, corners: np.ndarray, ego_pose: Sequence[flo
     """(H, W) int BEV class map around the global ``ego_pose`` and (K, T, 5, 2) global footprint points -> (K,) int
     states with a point on a pixel that is not drivable (points outside the BEV frame are not held against a path,
     as in :func:`pie_agent.model.drivable_check.off_drivable_counts`)."""
-    from pie_agent.bev_semantic import global_to_ego
+    from pie_agent.bev_semantic import ego_to_pixel, global_to_ego
     from pie_agent.model.drivable_check import DRIVABLE_CLASSES
 
     k, t = corners.shape[:2]
-    xy = global_to_ego(corners.reshape(-1, 2), ego_pose)
     height, width = semantic.shape
-    row = np.floor(xy[:, 0] * height / radius).astype(np.int64)
-    column = np.floor(xy[:, 1] * width / (2.0 * radius) + width / 2.0).astype(np.int64)
+    column, row = ego_to_pixel(global_to_ego(corners.reshape(-1, 2), ego_pose), semantic.shape, radius).T
     inside = (row >= 0) & (row < height) & (column >= 0) & (column < width)
-    labels = np.zeros(len(xy), dtype=np.int64)
+    labels = np.zeros(len(row), dtype=np.int64)
     labels[inside] = semantic[row[inside], column[inside]]
     off = inside & ~np.isin(labels, DRIVABLE_CLASSES)
     return off.reshape(k, t, -1).any(axis=-1).sum(axis=-1)
@@ -74,6 +72,7 @@ def evaluate(work: Path, label: str = "t0", radius: float = 64.0, frame=(128, 25
 
     from bench.self_scoring_analysis import off_road_agreement, scene_kinds, site_masks
     from navsim_ext.compat import SceneLoader
+    from bench.reranker_ceilings import metric_cache_paths
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.bev_semantic import ROAD_TARGETS
     from pie_agent.candidate_scorer import SUBSCORE_NAMES, feature_layout
@@ -88,10 +87,7 @@ def evaluate(work: Path, label: str = "t0", radius: float = 64.0, frame=(128, 25
     if "tracked_off_steps" not in layout:
         raise SystemExit(f"{path}: its {len(layout)} re-ranker features have no tracked path (ego history needed)")
     tokens = [str(t) for t in test["tokens"]]
-    caches = {p.parent.name: p for p in (work / "runs" / "metric_cache_v2").glob("*/*/*/metric_cache.pkl")}
-    missing = [t for t in tokens if t not in caches]
-    if missing:
-        raise SystemExit(f"{work}/runs/metric_cache_v2: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    caches = metric_cache_paths(work, tokens)
     world = work / "world"
     os.environ.setdefault("NUPLAN_MAPS_ROOT", str(world / "maps"))  # the synthetic world's own maps
     loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",

@@ -67,6 +67,7 @@ def scene_rows(work: Path, threshold: float) -> Dict[str, np.ndarray]:
     from bench.self_scoring import vehicles_in_ego_frame
     from navsim_ext.common.sensors import SensorConfig
     from navsim_ext.compat import SceneLoader
+    from bench.reranker_ceilings import metric_cache_paths
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.diagnostics import match_agents
     from pie_agent.pipeline import split_filter
@@ -77,10 +78,7 @@ def scene_rows(work: Path, threshold: float) -> Dict[str, np.ndarray]:
     with np.load(path) as saved:
         tokens = [str(t) for t in saved["tokens"]]
         states, logits = saved["dense_agent_states"], saved["dense_agent_labels"]
-    caches = {p.parent.name: p for p in (work / "runs" / "metric_cache_v2").glob("*/*/*/metric_cache.pkl")}
-    missing = [t for t in tokens if t not in caches]
-    if missing:
-        raise SystemExit(f"{work}/runs/metric_cache_v2: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    caches = metric_cache_paths(work, tokens)
     world = work / "world"
     loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
                          instantiate(split_filter(world, "test")),

@@ -178,22 +178,30 @@ class LogMaps:
         return self._apis[name]
 
 
+def metric_cache_paths(work: Path, tokens: List[str], roots=("metric_cache_v2",)) -> Dict[str, Path]:
+    """``{token: metric_cache.pkl}`` for ``tokens`` from the learning bench's cache folders ``<work>/runs/<root>``
+    (one glob each); SystemExit naming the folders, the count and one token if any token has none."""
+    paths = {}
+    for root in roots:
+        paths.update({p.parent.name: p for p in (work / "runs" / root).glob("*/*/*/metric_cache.pkl")})
+    missing = [t for t in tokens if t not in paths]
+    if missing:
+        raise SystemExit(f"{work}/runs/{'|'.join(roots)}: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    return {t: paths[t] for t in tokens}
+
+
 def privileged_sets(work: Path, sets: Dict[str, Dict[str, np.ndarray]], bev_radius: float,
                     splits=("train", "test"), lanes: bool = False) -> Dict[str, Dict]:
     from tqdm import tqdm
 
     from navsim_ext.pdm.cache import load_metric_cache
 
-    paths = {}
-    for root in ("metric_cache_v2", "metric_cache_scorer_train_v2"):
-        paths.update({p.parent.name: p for p in (work / "runs" / root).glob("*/*/*/metric_cache.pkl")})
+    paths = metric_cache_paths(work, [str(t) for split in splits for t in sets[split]["tokens"]],
+                               ("metric_cache_v2", "metric_cache_scorer_train_v2"))
     maps = LogMaps(work / "world") if lanes else None  # one file index and one API per map for every split
     out = {}
     for split in splits:
         tokens = [str(t) for t in sets[split]["tokens"]]
-        missing = [t for t in tokens if t not in paths]
-        if missing:
-            raise SystemExit(f"{work}/runs: no metric cache for {len(missing)} {split} tokens, e.g. {missing[0]}")
         caches = (load_metric_cache(paths[t]) for t in tokens)
         parts = []
         for i, cache in enumerate(tqdm(caches, total=len(tokens), desc=f"privileged {split}", unit="scene")):

@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.forecast_worlds import VEHICLE, frozen_world, perceived_cache, route_leads  # noqa: E402
-from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored  # noqa: E402
+from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored, metric_cache_paths  # noqa: E402
 from bench.self_scoring_analysis import by_scene_kind, drivable_report, fits_with_worlds  # noqa: E402
 
 HEADS = {"dense": "dense_", "query": ""}  # --boxes -> prediction key prefix
@@ -204,11 +204,8 @@ def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray],
 
     from navsim_ext.pdm.cache import load_metric_cache
 
-    paths = {p.parent.name: p for p in (work / "runs" / cache_root).glob("*/*/*/metric_cache.pkl")}
     tokens = [str(t) for t in scored["tokens"][:n]]
-    missing = [t for t in tokens if t not in paths]
-    if missing:
-        raise SystemExit(f"{work}/runs/{cache_root}: no metric cache for {len(missing)} tokens, e.g. {missing[0]}")
+    paths = metric_cache_paths(work, tokens, (cache_root,))
     parts, counts = [], {"detected": [], "true_vehicles": [], "leads": [], "found": []}
     for i, token in enumerate(tqdm(tokens, desc=desc, unit="scene")):
         cache = load_metric_cache(paths[token])
