@@ -1,0 +1,139 @@
+"""Does a detector of its own find the vehicles PIE's fused BEV feature lacks? A probe on a learning-bench folder.
+
+``bench/dense_head_probe.py`` showed that PIE's dense vehicle head gets all it can out of the fused BEV feature
+(~55 % validation recall) and that the vehicles it misses - half of them well seen by the LiDAR - are not in that
+feature. This script trains :class:`pie_agent.model.lidar_detector.LidarDetector` (the same CenterPoint-style head
+on a small trunk of its own, fed only the LiDAR histograms of the PIE feature cache: the current sweep, and the
+earlier one when the cache holds it) on the training logs of the run's own split for ``--epochs`` epochs (AdamW,
+cosine lr, the dense head's loss) and reports, after every epoch, recall and precision on the validation logs
+(:class:`pie_agent.diagnostics.AgentDetection`, 2 m, sigmoid >= 0.5) and on as many training samples, beside the
+checkpoint's own dense head on the same validation samples. If it climbs well above the joint head, a LiDAR-only
+detection path is the lever for the re-ranker's clearance and self-scoring inputs.
+
+    python bench/lidar_detector_probe.py --work /work/learn25 --epochs 10 --out bench/results/lidar_detector_probe.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Tuple
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TARGET_KEYS = ("agent_states", "agent_labels", "agent_velocities")
+
+
+def lidar_inputs(dataset, keys: Tuple[str, ...], desc: str) -> Tuple[Any, Dict[str, Any]]:
+    """(N, len(keys), R, R) float16 histograms (values k / 5: exact in float16) of ``dataset`` in order, and the
+    dense loss's targets stacked. KeyError naming the key when a cached sample lacks one."""
+    import torch
+    from tqdm import tqdm
+
+    inputs, targets = [], {key: [] for key in TARGET_KEYS}
+    for index in tqdm(range(len(dataset)), desc=desc, unit="sample"):
+        features, target = dataset[index]
+        missing = [key for key in keys if key not in features]
+        if missing:
+            raise KeyError(f"{desc}: cached sample {index} has no {missing} (features: {sorted(features)})")
+        inputs.append(torch.cat([features[key] for key in keys]).half())
+        for key in TARGET_KEYS:
+            targets[key].append(target[key])
+    return torch.stack(inputs), {key: torch.stack(value) for key, value in targets.items()}
+
+
+def joint_head_detection(model, dataset, batch_size: int = 8) -> Dict[str, Any]:
+    """The trained PIE's own dense head (:class:`AgentDetection`, prefix ``dense_``) on ``dataset``."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    from pie_agent.diagnostics import AgentDetection
+
+    metric = AgentDetection(prefix="dense_")
+    with torch.no_grad():
+        for features, target in DataLoader(dataset, batch_size=batch_size):
+            metric.update(model(features), target)
+    return metric.result()
+
+
+def main(argv: List[str] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", required=True, help="a bench/learning.py work folder with a trained PIE")
+    parser.add_argument("--checkpoint", default=None, help="default: the folder's last.ckpt")
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--width", type=int, default=32, help="the detector's trunk width (PIE small's BEV feature: 32)")
+    parser.add_argument("--blocks", type=int, default=3, help="residual blocks after the stride-4 stem")
+    parser.add_argument("--current-only", action="store_true", help="only the current sweep, not the earlier one")
+    parser.add_argument("--train-samples", type=int, default=0, help="only this many training samples (0: all)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "lidar_detector_probe.json"))
+    args = parser.parse_args(argv)
+    if args.epochs < 1 or args.lr <= 0 or args.train_samples < 0:
+        raise SystemExit(f"--epochs {args.epochs} must be >= 1, --lr {args.lr} > 0, --train-samples >= 0")
+    import torch
+
+    from bench.candidate_scorer_variants import default_checkpoint
+    from bench.dense_head_probe import train_head
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from navsim_ext.training.log_split import split_log_names
+    from pie_agent.agent import PIEAgent, stored_config
+    from pie_agent.features import PREVIOUS_LIDAR_KEY
+    from pie_agent.model.lidar_detector import LidarDetector
+    from pie_agent.pipeline import TRAINED
+    from pie_agent.pipeline_train import VAL_LOG_FRACTION
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    work = Path(args.work)
+    checkpoint = args.checkpoint or default_checkpoint(work)
+    config = stored_config(checkpoint)
+    if not config:
+        raise SystemExit(f"{checkpoint}: no stored PIE config - is this a learning-bench checkpoint?")
+    agent = PIEAgent(config={**config, "anchor_path": str(work / "runs" / "anchors.npz")}, checkpoint_path=checkpoint,
+                     require_map=False)
+    agent.initialize()
+    model = agent.model.eval()
+    c = model.config
+    keys = ("lidar_feature",) if args.current_only or not c.earlier_lidar_frames_back else \
+        ("lidar_feature", PREVIOUS_LIDAR_KEY)
+    cache = work / "runs" / f"cache_{TRAINED['pie']}"
+    if not cache.is_dir():
+        raise SystemExit(f"{cache}: no PIE feature cache in this work folder")
+    builders = (agent.get_feature_builders(), agent.get_target_builders())
+    train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
+                                           val_fraction=VAL_LOG_FRACTION)  # the split PIE's training used
+    train_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=train_logs)
+    if args.train_samples:
+        train_data = torch.utils.data.Subset(train_data, range(min(args.train_samples, len(train_data))))
+    val_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=val_logs)
+    train = lidar_inputs(train_data, keys, "LiDAR (training logs)")
+    val = lidar_inputs(val_data, keys, "LiDAR (validation logs)")
+    detector = LidarDetector(len(keys), c.bev_radius, c.num_bounding_boxes, width=args.width, blocks=args.blocks)
+    result = {"benchmark": "lidar_detector_probe",
+              "machine": {"python": platform.python_version(), "processor": platform.processor(),
+                          "torch_threads": args.threads},
+              "work": str(work), "checkpoint": checkpoint, "inputs": list(keys), "epochs": args.epochs,
+              "lr": args.lr, "width": args.width, "blocks": args.blocks,
+              "parameters": sum(p.numel() for p in detector.parameters()),
+              "train_samples": len(train[0]), "val_samples": len(val[0]), "input_shape": list(train[0].shape[1:]),
+              "joint_run_val": joint_head_detection(model, val_data) if c.dense_agent_head else None}
+    started = time.perf_counter()
+    result["detector"] = train_head(detector, train, val, args.epochs, args.lr, c.bev_radius, args.seed)
+    result["training_s"] = round(time.perf_counter() - started, 1)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    joint = (result["joint_run_val"] or {}).get("recall")
+    best = max(result["detector"][1:], key=lambda row: row["recall"] or 0.0)
+    print(f"joint dense head recall {joint}  LiDAR detector best recall {best['recall']} (epoch {best['epoch']}, "
+          f"precision {best['precision']})  -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
