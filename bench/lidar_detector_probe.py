@@ -46,6 +46,47 @@ def lidar_inputs(dataset, keys: Tuple[str, ...], desc: str) -> Tuple[Any, Dict[s
     return torch.stack(inputs), {key: torch.stack(value) for key, value in targets.items()}
 
 
+def band_histograms(points, bands, resolution: int, radius: float):
+    """(>=3, N) ego-frame cloud -> (len(bands) - 1, R, R) float32: one clipped histogram per height band
+    [bands[i], bands[i + 1]) m (PIE's feature is the single band [0.2, 100))."""
+    import numpy as np
+
+    from pie_agent.features import LIDAR_HIST_MAX_PER_PIXEL
+
+    xyz = np.asarray(points, dtype=np.float64)[:3].T
+    edges = np.linspace(-radius, radius, resolution + 1)
+    out = []
+    for low, high in zip(bands[:-1], bands[1:]):
+        keep = (xyz[:, 2] >= low) & (xyz[:, 2] < high)
+        hist, _, _ = np.histogram2d(xyz[keep, 0], xyz[keep, 1], bins=(edges, edges))
+        out.append(np.minimum(hist, LIDAR_HIST_MAX_PER_PIXEL) / LIDAR_HIST_MAX_PER_PIXEL)
+    return np.stack(out).astype(np.float32)
+
+
+def scene_band_inputs(work: Path, tokens, bands, resolution: int, radius: float, desc: str):
+    """(N, bands - 1, R, R) float16 :func:`band_histograms` of the current sweep of each training-split token, read
+    from the work folder's world (the cache keeps one band only)."""
+    import torch
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    from navsim_ext.common.sensors import SensorConfig
+    from navsim_ext.compat import SceneLoader
+    from pie_agent.pipeline import split_filter
+
+    world = work / "world"
+    loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
+                         instantiate(split_filter(world, "train")),
+                         sensor_config=SensorConfig(**{**vars(SensorConfig.build_no_sensors()), "lidar_pc": True}))
+    stacked = []
+    for token in tqdm(tokens, desc=desc, unit="scene"):
+        cloud = loader.get_agent_input_from_token(token).lidars[-1].lidar_pc
+        if cloud is None:
+            raise SystemExit(f"{token}: the current frame has no lidar_pc")
+        stacked.append(torch.from_numpy(band_histograms(cloud, bands, resolution, radius)).half())
+    return torch.stack(stacked)
+
+
 def joint_head_detection(model, dataset, batch_size: int = 8) -> Dict[str, Any]:
     """The trained PIE's own dense head (:class:`AgentDetection`, prefix ``dense_``) on ``dataset``."""
     import torch
@@ -69,6 +110,9 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--width", type=int, default=32, help="the detector's trunk width (PIE small's BEV feature: 32)")
     parser.add_argument("--blocks", type=int, default=3, help="residual blocks after the stride-4 stem")
     parser.add_argument("--current-only", action="store_true", help="only the current sweep, not the earlier one")
+    parser.add_argument("--bands", default=None,
+                        help="height band edges in m, e.g. 0.2,2.5,100: one histogram per band of the current sweep, "
+                             "read from the world (default: the cache's histograms)")
     parser.add_argument("--train-samples", type=int, default=0, help="only this many training samples (0: all)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
@@ -76,6 +120,14 @@ def main(argv: List[str] = None) -> int:
     args = parser.parse_args(argv)
     if args.epochs < 1 or args.lr <= 0 or args.train_samples < 0:
         raise SystemExit(f"--epochs {args.epochs} must be >= 1, --lr {args.lr} > 0, --train-samples >= 0")
+    bands = None
+    if args.bands:
+        try:
+            bands = [float(edge) for edge in args.bands.split(",")]
+        except ValueError:
+            raise SystemExit(f"--bands {args.bands!r}: comma-separated heights in m expected") from None
+        if len(bands) < 2 or any(high <= low for low, high in zip(bands[:-1], bands[1:])):
+            raise SystemExit(f"--bands {args.bands!r}: at least two strictly increasing edges expected")
     import torch
 
     from bench.candidate_scorer_variants import default_checkpoint
@@ -114,6 +166,14 @@ def main(argv: List[str] = None) -> int:
     val_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=val_logs)
     train = lidar_inputs(train_data, keys, "LiDAR (training logs)")
     val = lidar_inputs(val_data, keys, "LiDAR (validation logs)")
+    if bands:  # the same samples and targets, inputs from the sweeps by height band
+        keys = tuple(f"band_{low:g}_{high:g}m" for low, high in zip(bands[:-1], bands[1:]))
+        train_tokens = [train_data.dataset.tokens[i] for i in train_data.indices] if args.train_samples \
+            else train_data.tokens
+        train = (scene_band_inputs(work, train_tokens, bands, c.lidar_resolution, c.bev_radius,
+                                   "bands (training logs)"), train[1])
+        val = (scene_band_inputs(work, val_data.tokens, bands, c.lidar_resolution, c.bev_radius,
+                                 "bands (validation logs)"), val[1])
     detector = LidarDetector(len(keys), c.bev_radius, c.num_bounding_boxes, width=args.width, blocks=args.blocks)
     result = {"benchmark": "lidar_detector_probe",
               "machine": {"python": platform.python_version(), "processor": platform.processor(),

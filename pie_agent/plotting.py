@@ -130,7 +130,7 @@ def _save(fig, path: str) -> str:
     return path
 
 
-def _draw_predicted_agents(ax, predictions: Dict[str, Any], threshold: float = 0.5, prefix: str = "",
+def draw_predicted_agents(ax, predictions: Dict[str, Any], threshold: float = 0.5, prefix: str = "",
                            colour: str = "#ff7f0e", label: str = "agent head") -> None:
     """Confident boxes (dashed) and 1 s velocity arrows of the agent head, or of the dense vehicle head
     (``prefix="dense_"``)."""
@@ -188,10 +188,11 @@ def plot_pie_prediction(scene, predictions: Dict[str, Any], path: str, radius: f
             ax.plot(line[:, 0], line[:, 1], ":", color="#444444", lw=0.9, zorder=10,
                     label=f"anchors ({set_name})" if k == 0 else None)
     _draw_trajectories(ax, predictions, None)
-    _draw_predicted_agents(ax, predictions)
-    _draw_predicted_agents(ax, predictions, prefix="dense_", colour="#17becf", label="dense vehicle head")
+    draw_predicted_agents(ax, predictions)
+    draw_predicted_agents(ax, predictions, prefix="dense_", colour="#17becf", label="dense vehicle head")
     ax.legend(loc="lower right", fontsize=7)
     return _save(fig, path)
 
 
-__all__ = ["plot_training_sample", "plot_pie_prediction", "color_classes", "camera_image", "ground_image", "to_plot"]
+__all__ = ["plot_training_sample", "plot_pie_prediction", "draw_predicted_agents", "color_classes", "camera_image",
+           "ground_image", "to_plot"]

@@ -33,3 +33,20 @@ def test_a_folder_without_perception_is_refused_by_name(tmp_path):
     vis = bench_module("detection_visibility")
     with pytest.raises(SystemExit, match="perception.npz is missing"):
         vis.main(["--work", str(tmp_path), "--out", str(tmp_path / "out.json")])
+
+
+def test_the_open_last_bin_holds_inf_and_misses_are_counted_by_the_nearest_free_box():
+    vis = bench_module("detection_visibility")
+    out = vis.recall_by(np.array([1.0, 9.0, np.inf]), np.array([True, False, True]), (0.0, 8.0))
+    assert out[">=8"] == {"vehicles": 2, "found": 1, "recall": 0.5}  # a vehicle with no neighbour (inf) included
+    counts = vis.unmatched_counts(np.array([np.inf, np.inf, 2.5, 3.9, 5.0, 7.0]))
+    assert counts == {"missed": 6, "no_free_box": 2, "0-2 m": 0, "2-3 m": 1, "3-4 m": 1, "4-6 m": 1, ">=6 m": 1}
+
+
+def test_near_clear_misses_count_per_token_only_near_well_seen_missed_vehicles():
+    vis = bench_module("detection_visibility")
+    rows = {"token": np.array(["a", "a", "a", "b", "b", "c"]),
+            "distance": np.array([10.0, 20.0, 40.0, 5.0, 5.0, 5.0]),  # the third is too far
+            "returns": np.array([50, 12, 80, 9, 30, 30]),            # the fourth is barely seen
+            "found": np.array([False, False, False, False, False, True])}
+    assert vis.near_clear_misses(rows) == {"a": 2, "b": 1}

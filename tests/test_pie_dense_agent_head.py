@@ -135,15 +135,15 @@ def test_pictures_draw_the_dense_boxes_in_their_own_colour():
     import matplotlib.pyplot as plt
     from matplotlib.colors import to_hex
 
-    from pie_agent.plotting import _draw_predicted_agents
+    from pie_agent.plotting import draw_predicted_agents
 
     states, _, velocities = _agents()
     predictions = {"agent_states": states[0].numpy(), "agent_labels": [5.0, -5.0, -5.0],
                    "dense_agent_states": states[0].numpy(), "dense_agent_labels": [5.0, 5.0, -5.0],
                    "dense_agent_velocities": velocities[0].numpy()}
     fig, ax = plt.subplots()
-    _draw_predicted_agents(ax, predictions)
-    _draw_predicted_agents(ax, predictions, prefix="dense_", colour="#17becf", label="dense vehicle head")
+    draw_predicted_agents(ax, predictions)
+    draw_predicted_agents(ax, predictions, prefix="dense_", colour="#17becf", label="dense vehicle head")
     colours = [to_hex(patch.get_edgecolor()) for patch in ax.patches]
     plt.close(fig)
     assert colours.count("#ff7f0e") == 1 and colours.count("#17becf") == 2
