@@ -46,32 +46,16 @@ def lidar_inputs(dataset, keys: Tuple[str, ...], desc: str) -> Tuple[Any, Dict[s
     return torch.stack(inputs), {key: torch.stack(value) for key, value in targets.items()}
 
 
-def band_histograms(points, bands, resolution: int, radius: float):
-    """(>=3, N) ego-frame cloud -> (len(bands) - 1, R, R) float32: one clipped histogram per height band
-    [bands[i], bands[i + 1]) m (PIE's feature is the single band [0.2, 100))."""
-    import numpy as np
-
-    from pie_agent.features import LIDAR_HIST_MAX_PER_PIXEL
-
-    xyz = np.asarray(points, dtype=np.float64)[:3].T
-    edges = np.linspace(-radius, radius, resolution + 1)
-    out = []
-    for low, high in zip(bands[:-1], bands[1:]):
-        keep = (xyz[:, 2] >= low) & (xyz[:, 2] < high)
-        hist, _, _ = np.histogram2d(xyz[keep, 0], xyz[keep, 1], bins=(edges, edges))
-        out.append(np.minimum(hist, LIDAR_HIST_MAX_PER_PIXEL) / LIDAR_HIST_MAX_PER_PIXEL)
-    return np.stack(out).astype(np.float32)
-
-
 def scene_band_inputs(work: Path, tokens, bands, resolution: int, radius: float, desc: str):
-    """(N, bands - 1, R, R) float16 :func:`band_histograms` of the current sweep of each training-split token, read
-    from the work folder's world (the cache keeps one band only)."""
+    """(N, bands - 1, R, R) float16 :func:`pie_agent.features.lidar_band_histograms` of the current sweep of each
+    training-split token, read from the work folder's world (the cache keeps one band only)."""
     import torch
     from hydra.utils import instantiate
     from tqdm import tqdm
 
     from navsim_ext.common.sensors import SensorConfig
     from navsim_ext.compat import SceneLoader
+    from pie_agent.features import lidar_band_histograms
     from pie_agent.pipeline import split_filter
 
     world = work / "world"
@@ -83,7 +67,7 @@ def scene_band_inputs(work: Path, tokens, bands, resolution: int, radius: float,
         cloud = loader.get_agent_input_from_token(token).lidars[-1].lidar_pc
         if cloud is None:
             raise SystemExit(f"{token}: the current frame has no lidar_pc")
-        stacked.append(torch.from_numpy(band_histograms(cloud, bands, resolution, radius)).half())
+        stacked.append(torch.from_numpy(lidar_band_histograms(cloud, resolution, radius, bands)).half())
     return torch.stack(stacked)
 
 

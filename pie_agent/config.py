@@ -116,6 +116,10 @@ class PIEConfig:
     # > 0: the network's LiDAR branch also reads the histogram of the frame this many steps back, as one more input
     # channel after the current one (and the ground projection's), so it can see what moves (not in the paper)
     earlier_lidar_input: int = 0
+    # edges (m) of height bands: the LiDAR branch also reads one histogram of the current sweep per band
+    # [edges[i], edges[i + 1]), e.g. (0.2, 2.5, 100.0) tells car-high returns from taller ones; None = not (the
+    # paper's one channel of everything above 0.2 m). Not in the paper (docs/learning_bench.md, "The misses")
+    lidar_height_bands: Optional[Tuple[float, ...]] = None
     # ---- camera colours projected onto the ground plane as 4 more LiDAR-branch channels (not in the paper) ----
     ground_projection: bool = False  # pie_agent.ground_projection
     ground_height: float = 0.0  # z of the road surface in the ego frame (metres)
@@ -214,6 +218,15 @@ class PIEConfig:
 
         if self.bev_road_target not in ROAD_TARGETS:
             bad("bev_road_target", f"must be one of {sorted(ROAD_TARGETS)}")
+        if self.lidar_height_bands is not None:
+            try:
+                edges = tuple(float(edge) for edge in self.lidar_height_bands)
+            except (TypeError, ValueError):
+                bad("lidar_height_bands", "must be a list of heights in metres or None")
+            if len(edges) < 2 or not all(low < high for low, high in zip(edges[:-1], edges[1:])) or \
+                    not all(abs(edge) < float("inf") for edge in edges):
+                bad("lidar_height_bands", f"must be >= 2 strictly increasing finite heights, got {edges}")
+            self.lidar_height_bands = edges  # a YAML / Hydra list becomes a tuple
         if self.bev_class_weights is not None:
             try:
                 weights = tuple(float(w) for w in self.bev_class_weights)
@@ -229,6 +242,11 @@ class PIEConfig:
         """Which earlier LiDAR frame the features hold (``previous_lidar_feature``): the network's
         (``earlier_lidar_input``) or the re-ranker's (``motion_lidar_frames_back``); 0 = none."""
         return self.earlier_lidar_input or self.motion_lidar_frames_back
+
+    @property
+    def lidar_band_channels(self) -> int:
+        """How many height-band histograms the LiDAR branch reads beside the paper's one (``lidar_height_bands``)."""
+        return len(self.lidar_height_bands) - 1 if self.lidar_height_bands else 0
 
     @property
     def use_action_head(self) -> bool:

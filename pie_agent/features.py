@@ -32,6 +32,7 @@ CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched s
 CROP_ROWS_FRACTION = 28.0 / 1080.0
 CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
 PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.earlier_lidar_frames_back > 0
+LIDAR_BANDS_KEY = "lidar_band_feature"  # with PIEConfig.lidar_height_bands
 LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
 LIDAR_HIST_MAX_PER_PIXEL = 5
 
@@ -64,6 +65,19 @@ def lidar_bev_histogram(points: np.ndarray, resolution: int, radius: float) -> n
     hist, _, _ = np.histogram2d(xyz[keep, 0], xyz[keep, 1], bins=(edges, edges))
     hist = np.minimum(hist, LIDAR_HIST_MAX_PER_PIXEL) / LIDAR_HIST_MAX_PER_PIXEL
     return hist[None].astype(np.float32)
+
+
+def lidar_band_histograms(points: np.ndarray, resolution: int, radius: float, edges) -> np.ndarray:
+    """(>=3, N) ego-frame cloud -> (len(edges) - 1, R, R) float32: :func:`lidar_bev_histogram`'s clipped counts, one
+    channel per height band [edges[i], edges[i + 1]) m."""
+    xyz = np.asarray(points, dtype=np.float64)[:3].T
+    grid = np.linspace(-radius, radius, resolution + 1)
+    bands = []
+    for low, high in zip(edges[:-1], edges[1:]):
+        keep = (xyz[:, 2] >= low) & (xyz[:, 2] < high)
+        hist, _, _ = np.histogram2d(xyz[keep, 0], xyz[keep, 1], bins=(grid, grid))
+        bands.append(np.minimum(hist, LIDAR_HIST_MAX_PER_PIXEL) / LIDAR_HIST_MAX_PER_PIXEL)
+    return np.stack(bands).astype(np.float32)
 
 
 def to_current_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -124,7 +138,8 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         c = self._config
         name = f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
         return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "") + \
-            (f"_motion{c.earlier_lidar_frames_back}" if c.earlier_lidar_frames_back else "")
+            (f"_motion{c.earlier_lidar_frames_back}" if c.earlier_lidar_frames_back else "") + \
+            ("_bands" + "-".join(f"{edge:g}" for edge in c.lidar_height_bands) if c.lidar_height_bands else "")
 
     def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
         c = self._config
@@ -144,11 +159,15 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         if c.ground_projection:
             features[GROUND_KEY] = torch.from_numpy(
                 ground_feature(cameras, c.lidar_resolution, c.bev_radius, c.ground_height))
+        if c.lidar_height_bands:
+            features[LIDAR_BANDS_KEY] = torch.from_numpy(lidar_band_histograms(
+                lidar.lidar_pc, c.lidar_resolution, c.bev_radius, c.lidar_height_bands))
         if c.earlier_lidar_frames_back:
             features[PREVIOUS_LIDAR_KEY] = torch.from_numpy(previous_lidar_histogram(
                 agent_input, c.earlier_lidar_frames_back, c.lidar_resolution, c.bev_radius))
         return features
 
 
-__all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "previous_lidar_histogram",
-           "to_current_frame", "PREVIOUS_LIDAR_KEY", "status_vector", "CAMERA_ORDER"]
+__all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "lidar_band_histograms",
+           "previous_lidar_histogram", "to_current_frame", "PREVIOUS_LIDAR_KEY", "LIDAR_BANDS_KEY", "status_vector",
+           "CAMERA_ORDER"]

@@ -210,7 +210,8 @@ def build_metric_caches(cfg: PipelineConfig) -> Dict[str, Any]:
 
 # --pie-config fields that change PIE's cached features or targets (part of the feature step's key when set)
 FEATURE_FIELDS = ("ground_projection", "ground_height", "earlier_lidar_input", "bev_radius", "lidar_resolution",
-                  "camera_height", "camera_width", "bev_semantic_height", "bev_semantic_width", "num_bounding_boxes")
+                  "camera_height", "camera_width", "bev_semantic_height", "bev_semantic_width", "num_bounding_boxes",
+                  "bev_road_target", "lidar_height_bands")
 
 
 def feature_inputs(cfg: PipelineConfig) -> List[str]:

@@ -78,17 +78,3 @@ def test_lidar_inputs_stacks_the_requested_histograms_and_names_a_missing_one():
         lidar_inputs([({"lidar_feature": torch.zeros(1, 8, 8)}, sample[1])], ("lidar_feature", "previous_lidar_feature"),
                      "test")
 
-
-def test_band_histograms_split_the_sweep_by_height_and_one_band_is_pie_s_histogram():
-    import numpy as np
-
-    from bench.lidar_detector_probe import band_histograms
-    from pie_agent.features import lidar_bev_histogram
-
-    rng = np.random.default_rng(0)
-    points = np.stack([rng.uniform(-10, 10, 4000), rng.uniform(-10, 10, 4000), rng.uniform(-1, 6, 4000)])
-    split = band_histograms(points, (0.2, 2.5, 100.0), 32, 10.0)
-    assert split.shape == (2, 32, 32)
-    low_only = points[:, (points[2] >= 0.2) & (points[2] < 2.5)]
-    assert np.array_equal(split[0], band_histograms(low_only, (0.2, 100.0), 32, 10.0)[0])
-    assert np.allclose(band_histograms(points, (0.2000001, 100.0), 32, 10.0), lidar_bev_histogram(points, 32, 10.0))

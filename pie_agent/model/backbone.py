@@ -47,7 +47,7 @@ class TransfuserBackbone(nn.Module):
         width = config.backbone_width
         self.image_encoder = ResNet(config.image_architecture, 3, width, config.image_pretrained_path)
         lidar_channels = 1 + (GROUND_CHANNELS if config.ground_projection else 0) + \
-            (1 if config.earlier_lidar_input else 0)
+            (1 if config.earlier_lidar_input else 0) + config.lidar_band_channels
         self.lidar_encoder = ResNet(config.lidar_architecture, lidar_channels, width, config.lidar_pretrained_path)
         image_ch, lidar_ch = self.image_encoder.channels, self.lidar_encoder.channels
         self.avgpool_img = nn.AdaptiveAvgPool2d((config.img_vert_anchors, config.img_horz_anchors))

@@ -15,7 +15,7 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
-from pie_agent.features import PREVIOUS_LIDAR_KEY
+from pie_agent.features import LIDAR_BANDS_KEY, PREVIOUS_LIDAR_KEY
 from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.dense_agent_head import DenseAgentHead
@@ -131,6 +131,13 @@ class PIEModel(nn.Module):
             if tuple(earlier.shape) != tuple(lid.shape):
                 raise ValueError(f"PIEModel: {PREVIOUS_LIDAR_KEY} must be shaped like lidar_feature "
                                  f"{tuple(lid.shape)}, got {tuple(earlier.shape)}")
+        if c.lidar_height_bands:
+            bands = features.get(LIDAR_BANDS_KEY)
+            expected = (lid.shape[0], c.lidar_band_channels, c.lidar_resolution, c.lidar_resolution)
+            if bands is None or tuple(bands.shape) != expected:
+                raise ValueError(f"PIEModel: config.lidar_height_bands={c.lidar_height_bands} needs {LIDAR_BANDS_KEY!r} "
+                                 f"shaped {expected}, got {None if bands is None else tuple(bands.shape)} (a cache "
+                                 "written without it? rebuild it with this config's feature builder)")
 
     def _planning_bev(self, bev_tokens: torch.Tensor, bev_feature: torch.Tensor) -> torch.Tensor:
         """bev_tokens (B, T, D) on the fused grid + FPN map (B, C, h, w) -> (B, D, h, w)."""
@@ -162,6 +169,8 @@ class PIEModel(nn.Module):
             lidar_input = torch.cat([lidar, features[GROUND_KEY].float() / 255.0], dim=1)
         if self.config.earlier_lidar_input:  # the earlier frame, in the current ego frame: what moved shows
             lidar_input = torch.cat([lidar_input, features[PREVIOUS_LIDAR_KEY].float()], dim=1)
+        if self.config.lidar_height_bands:  # the sweep by height: car-high returns apart from taller ones
+            lidar_input = torch.cat([lidar_input, features[LIDAR_BANDS_KEY].float()], dim=1)
         bev_feature, fused = self.backbone(camera, lidar_input)
         bev_tokens = self.bev_downscale(fused).flatten(2).transpose(1, 2)
         if bev_tokens.shape[1] != self.num_bev_tokens:
