@@ -23,7 +23,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -107,6 +107,41 @@ def train_head(head, train, val, epochs: int, lr: float, bev_radius: float, seed
     return history
 
 
+def trained_run(work: Path, checkpoint: Optional[str], train_samples: int = 0, need_dense_head: bool = False):
+    """(checkpoint, the trained PIE model in eval mode, training-log and validation-log datasets of its feature
+    cache, split as its training split them) of a learning-bench folder; ``train_samples`` > 0 keeps only the first
+    that many training samples (a ``Subset``)."""
+    import torch
+
+    from bench.candidate_scorer_variants import default_checkpoint
+    from navsim_ext.training.dataset import CacheOnlyDataset
+    from navsim_ext.training.log_split import split_log_names
+    from pie_agent.agent import PIEAgent, stored_config
+    from pie_agent.pipeline import TRAINED
+    from pie_agent.pipeline_train import VAL_LOG_FRACTION
+
+    checkpoint = checkpoint or default_checkpoint(work)
+    config = stored_config(checkpoint)
+    if not config:
+        raise SystemExit(f"{checkpoint}: no stored PIE config - is this a learning-bench checkpoint?")
+    if need_dense_head and not config.get("dense_agent_head"):
+        raise SystemExit(f"{checkpoint}: no stored config with dense_agent_head=true - nothing to probe")
+    cache = work / "runs" / f"cache_{TRAINED['pie']}"
+    if not cache.is_dir():
+        raise SystemExit(f"{cache}: no PIE feature cache in this work folder")
+    agent = PIEAgent(config={**config, "anchor_path": str(work / "runs" / "anchors.npz")}, checkpoint_path=checkpoint,
+                     require_map=False)
+    agent.initialize()
+    builders = (agent.get_feature_builders(), agent.get_target_builders())
+    train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
+                                           val_fraction=VAL_LOG_FRACTION)  # the split training used
+    train_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=train_logs)
+    if train_samples:
+        train_data = torch.utils.data.Subset(train_data, range(min(train_samples, len(train_data))))
+    return checkpoint, agent.model.eval(), train_data, CacheOnlyDataset(cache, *builders, show_progress=False,
+                                                                        log_names=val_logs)
+
+
 def main(argv: List[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", required=True, help="a bench/learning.py work folder with a dense_agent_head PIE")
@@ -122,35 +157,15 @@ def main(argv: List[str] = None) -> int:
         raise SystemExit(f"--epochs {args.epochs} must be >= 1, --lr {args.lr} > 0, --train-samples >= 0")
     import torch
 
-    from bench.candidate_scorer_variants import default_checkpoint
-    from navsim_ext.training.dataset import CacheOnlyDataset
-    from navsim_ext.training.log_split import split_log_names
-    from pie_agent.agent import PIEAgent, stored_config
     from pie_agent.model.dense_agent_head import DenseAgentHead
-    from pie_agent.pipeline import TRAINED
-    from pie_agent.pipeline_train import VAL_LOG_FRACTION
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     work = Path(args.work)
-    checkpoint = args.checkpoint or default_checkpoint(work)
-    config = stored_config(checkpoint)
-    if not config or not config.get("dense_agent_head"):
-        raise SystemExit(f"{checkpoint}: no stored config with dense_agent_head=true - nothing to probe")
-    agent = PIEAgent(config={**config, "anchor_path": str(work / "runs" / "anchors.npz")}, checkpoint_path=checkpoint,
-                     require_map=False)
-    agent.initialize()
-    model = agent.model.eval()
-    cache = work / "runs" / f"cache_{TRAINED['pie']}"
-    builders = (agent.get_feature_builders(), agent.get_target_builders())
-    train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
-                                           val_fraction=VAL_LOG_FRACTION)  # the split training used
-    train_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=train_logs)
-    if args.train_samples:
-        train_data = torch.utils.data.Subset(train_data, range(min(args.train_samples, len(train_data))))
+    checkpoint, model, train_data, val_data = trained_run(work, args.checkpoint, args.train_samples,
+                                                          need_dense_head=True)
     train = bev_features(model, train_data, desc="BEV features (training logs)")
-    val = bev_features(model, CacheOnlyDataset(cache, *builders, show_progress=False, log_names=val_logs),
-                       desc="BEV features (validation logs)")
+    val = bev_features(model, val_data, desc="BEV features (validation logs)")
     c = model.config
     fresh = DenseAgentHead(c.bev_features_channels, c.bev_radius, c.num_bounding_boxes,
                            hidden_channels=c.dense_head_channels, convs=c.dense_head_convs)

@@ -114,40 +114,17 @@ def main(argv: List[str] = None) -> int:
             raise SystemExit(f"--bands {args.bands!r}: at least two strictly increasing edges expected")
     import torch
 
-    from bench.candidate_scorer_variants import default_checkpoint
-    from bench.dense_head_probe import train_head
-    from navsim_ext.training.dataset import CacheOnlyDataset
-    from navsim_ext.training.log_split import split_log_names
-    from pie_agent.agent import PIEAgent, stored_config
+    from bench.dense_head_probe import train_head, trained_run
     from pie_agent.features import PREVIOUS_LIDAR_KEY
     from pie_agent.model.lidar_detector import LidarDetector
-    from pie_agent.pipeline import TRAINED
-    from pie_agent.pipeline_train import VAL_LOG_FRACTION
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     work = Path(args.work)
-    checkpoint = args.checkpoint or default_checkpoint(work)
-    config = stored_config(checkpoint)
-    if not config:
-        raise SystemExit(f"{checkpoint}: no stored PIE config - is this a learning-bench checkpoint?")
-    agent = PIEAgent(config={**config, "anchor_path": str(work / "runs" / "anchors.npz")}, checkpoint_path=checkpoint,
-                     require_map=False)
-    agent.initialize()
-    model = agent.model.eval()
+    checkpoint, model, train_data, val_data = trained_run(work, args.checkpoint, args.train_samples)
     c = model.config
     keys = ("lidar_feature",) if args.current_only or not c.earlier_lidar_frames_back else \
         ("lidar_feature", PREVIOUS_LIDAR_KEY)
-    cache = work / "runs" / f"cache_{TRAINED['pie']}"
-    if not cache.is_dir():
-        raise SystemExit(f"{cache}: no PIE feature cache in this work folder")
-    builders = (agent.get_feature_builders(), agent.get_target_builders())
-    train_logs, val_logs = split_log_names(CacheOnlyDataset(cache, *builders, show_progress=False).log_names,
-                                           val_fraction=VAL_LOG_FRACTION)  # the split PIE's training used
-    train_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=train_logs)
-    if args.train_samples:
-        train_data = torch.utils.data.Subset(train_data, range(min(args.train_samples, len(train_data))))
-    val_data = CacheOnlyDataset(cache, *builders, show_progress=False, log_names=val_logs)
     train = lidar_inputs(train_data, keys, "LiDAR (training logs)")
     val = lidar_inputs(val_data, keys, "LiDAR (validation logs)")
     if bands:  # the same samples and targets, inputs from the sweeps by height band
