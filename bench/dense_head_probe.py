@@ -122,10 +122,10 @@ def trained_run(work: Path, checkpoint: Optional[str], train_samples: int = 0, n
 
     checkpoint = checkpoint or default_checkpoint(work)
     config = stored_config(checkpoint)
+    if need_dense_head and not (config or {}).get("dense_agent_head"):
+        raise SystemExit(f"{checkpoint}: no stored config with dense_agent_head=true - nothing to probe")
     if not config:
         raise SystemExit(f"{checkpoint}: no stored PIE config - is this a learning-bench checkpoint?")
-    if need_dense_head and not config.get("dense_agent_head"):
-        raise SystemExit(f"{checkpoint}: no stored config with dense_agent_head=true - nothing to probe")
     cache = work / "runs" / f"cache_{TRAINED['pie']}"
     if not cache.is_dir():
         raise SystemExit(f"{cache}: no PIE feature cache in this work folder")

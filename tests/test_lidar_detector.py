@@ -78,3 +78,16 @@ def test_lidar_inputs_stacks_the_requested_histograms_and_names_a_missing_one():
         lidar_inputs([({"lidar_feature": torch.zeros(1, 8, 8)}, sample[1])], ("lidar_feature", "previous_lidar_feature"),
                      "test")
 
+
+
+def test_the_probe_refuses_bad_arguments_and_a_folder_without_a_checkpoint(tmp_path):
+    from bench.lidar_detector_probe import main
+
+    with pytest.raises(SystemExit, match="--epochs 0"):
+        main(["--work", str(tmp_path), "--epochs", "0"])
+    with pytest.raises(SystemExit, match="strictly increasing"):
+        main(["--work", str(tmp_path), "--bands", "2.5,0.2"])
+    with pytest.raises(SystemExit, match="comma-separated"):
+        main(["--work", str(tmp_path), "--bands", "low,high"])
+    with pytest.raises(SystemExit, match="no stored PIE config"):
+        main(["--work", str(tmp_path), "--checkpoint", str(tmp_path / "none.ckpt")])
