@@ -65,3 +65,13 @@ def test_bad_arguments_and_a_checkpoint_without_the_dense_head_are_refused(tmp_p
         probe.main(["--work", str(tmp_path), "--epochs", "0"])
     with pytest.raises(SystemExit, match="dense_agent_head=true"):
         probe.main(["--work", str(tmp_path), "--checkpoint", str(tmp_path / "none.ckpt")])
+
+
+def test_the_decode_probe_refuses_bad_radii_and_a_checkpoint_without_the_dense_head(tmp_path):
+    probe = bench_module("dense_decode_probe")
+    with pytest.raises(SystemExit, match="comma-separated"):
+        probe.main(["--work", str(tmp_path), "--radii", "two"])
+    with pytest.raises(SystemExit, match="must be > 0"):
+        probe.main(["--work", str(tmp_path), "--radii", "2,0"])
+    with pytest.raises(SystemExit, match="dense_agent_head=true"):
+        probe.main(["--work", str(tmp_path), "--checkpoint", str(tmp_path / "none.ckpt")])

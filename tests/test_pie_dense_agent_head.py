@@ -154,3 +154,22 @@ def test_pictures_draw_the_dense_boxes_in_their_own_colour():
 def test_loss_weights_must_be_finite_and_not_negative(field, value):
     with pytest.raises(ValueError, match=f"PIEConfig.{field}="):
         PIEConfig.tiny(**{field: value})
+
+
+def test_centre_distance_suppression_keeps_neighbours_the_max_pool_merges():
+    from pie_agent.model.dense_agent_head import decode
+
+    grid, radius = 8, 8.0  # 2 m cells
+    heatmap = torch.full((1, 1, grid, grid), -10.0)
+    regression = torch.zeros(1, 8, grid, grid)
+    heatmap[0, 0, 4, 4], heatmap[0, 0, 4, 5] = 3.0, 2.0  # two peaks in neighbouring cells (same row)
+    regression[0, 1, 4, 4], regression[0, 1, 4, 5] = -0.4, 0.35  # decoded centres 3.5 m apart: two vehicles
+    heatmap[0, 0, 1, 1], heatmap[0, 0, 1, 2] = 2.5, 2.4  # and a pair whose centres decode 0.3 m apart: one vehicle
+    regression[0, 1, 1, 1], regression[0, 1, 1, 2] = 0.4, -0.45
+    confident = lambda out: int((out["dense_agent_labels"][0] > 0).sum())
+    assert confident(decode(heatmap, regression, radius, 4)) == 2  # the 3x3 max-pool merges both pairs
+    kept = decode(heatmap, regression, radius, 4, suppression_radius_m=2.0)
+    assert confident(kept) == 3  # the side-by-side pair survives, the duplicate does not
+    ys = sorted(float(v) for v in kept["dense_agent_states"][0, kept["dense_agent_labels"][0] > 0, 1])
+    assert ys == pytest.approx([-4.2, 0.2, 3.7], abs=1e-5)  # y = -8 + (col + 0.5 + offset) * 2
+    assert kept["dense_agent_velocities"].shape == (1, 4, 2)

@@ -59,15 +59,45 @@ def cell_size(grid: int, bev_radius: float) -> float:
     return 2.0 * bev_radius / grid
 
 
-def decode(heatmap: Tensor, regression: Tensor, bev_radius: float, max_agents: int) -> Dict[str, Tensor]:
+def decode(heatmap: Tensor, regression: Tensor, bev_radius: float, max_agents: int,
+           suppression_radius_m: float = 0.0) -> Dict[str, Tensor]:
     """Local maxima of the (B, 1, h, w) heatmap logits (3x3 max-pool), the ``max_agents`` strongest per sample ->
-    boxes [x, y, heading, length, width] in the ego frame, logits (cells that are no maximum: -30) and velocities."""
+    boxes [x, y, heading, length, width] in the ego frame, logits (cells that are no maximum: -30) and velocities.
+
+    ``suppression_radius_m`` > 0 replaces the max-pool by a greedy suppression on the *decoded* centres (CenterPoint's
+    circle NMS): a cell is dropped when a stronger one's centre lies within the radius. At 2 m cells the max-pool
+    merges vehicles side by side in adjacent lanes (~3.5 m apart); the centres keep them apart."""
     b, _, h, w = heatmap.shape
     logits = heatmap[:, 0]
+    k = min(max_agents, h * w)
+    if suppression_radius_m > 0:
+        return _decode_by_centre_distance(logits.flatten(1), regression, bev_radius, k, suppression_radius_m)
     peak = logits == F.max_pool2d(logits[:, None], 3, stride=1, padding=1)[:, 0]
     scores = logits.masked_fill(~peak, -30.0).flatten(1)  # (B, h*w)
-    k = min(max_agents, h * w)
     top, index = scores.topk(k, dim=1)
+    return _boxes(top, index, regression, bev_radius)
+
+
+def _decode_by_centre_distance(logits: Tensor, regression: Tensor, bev_radius: float, k: int,
+                               radius: float) -> Dict[str, Tensor]:
+    """Greedy suppression over the 4k strongest cells of (B, h*w) logits by decoded-centre distance -> the k kept."""
+    candidates = min(logits.shape[1], 4 * k)
+    top, index = logits.topk(candidates, dim=1)
+    boxes = _boxes(top, index, regression, bev_radius)
+    distance = torch.cdist(boxes["dense_agent_states"][..., :2], boxes["dense_agent_states"][..., :2])
+    suppressed = torch.zeros_like(top, dtype=torch.bool)
+    later = torch.arange(candidates, device=top.device)[None, :]
+    for j in range(candidates):  # in score order: a kept cell suppresses the weaker ones near its centre
+        suppressed |= (~suppressed[:, j])[:, None] & (distance[:, j] < radius) & (later > j)
+    kept, order = top.masked_fill(suppressed, -30.0).topk(k, dim=1)
+    return {"dense_agent_states": boxes["dense_agent_states"].gather(1, order[..., None].expand(-1, -1, 5)),
+            "dense_agent_labels": kept,
+            "dense_agent_velocities": boxes["dense_agent_velocities"].gather(1, order[..., None].expand(-1, -1, 2))}
+
+
+def _boxes(top: Tensor, index: Tensor, regression: Tensor, bev_radius: float) -> Dict[str, Tensor]:
+    """(B, k) logits at (B, k) flat cell indices of the (B, 8, h, w) regression -> the decoded box dict."""
+    h, w = regression.shape[2:]
     reg = regression.flatten(2).gather(2, index[:, None].expand(-1, REGRESSION_CHANNELS, -1)).transpose(1, 2)
     rows, cols = (index // w).float(), (index % w).float()
     cell = cell_size(h, bev_radius)
