@@ -49,6 +49,9 @@ class PIEConfig:
     dense_agent_head: bool = False
     dense_head_channels: int = 0  # width of its 3x3 conv trunk; 0 = bev_features_channels (the first version)
     dense_head_convs: int = 1  # 3x3 conv + ReLU layers in that trunk (CenterPoint's task heads use 2)
+    # > 0: decode its peaks by decoded-centre distance (m) instead of the 3x3 max-pool, which merges vehicles side by
+    # side in neighbouring 2 m cells (bench/dense_decode_probe.py: +1.4-3.8 recall at 2-2.5 m); no weights change
+    dense_decode_radius_m: float = 0.0
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
@@ -183,6 +186,9 @@ class PIEConfig:
                 bad(name, "must be >= 1")
         if self.dense_head_channels < 0:
             bad("dense_head_channels", "must be >= 0 (0: bev_features_channels)")
+        if isinstance(self.dense_decode_radius_m, bool) or not isinstance(self.dense_decode_radius_m, (int, float)) \
+                or not 0.0 <= self.dense_decode_radius_m < float("inf"):
+            bad("dense_decode_radius_m", "must be a finite distance in metres >= 0 (0: the 3x3 max-pool)")
         if not 0 < self.train_max_timestep <= self.num_train_timesteps:
             bad("train_max_timestep", "must be in (0, num_train_timesteps]")
         if self.drivable_check and not self.diffusion_head:

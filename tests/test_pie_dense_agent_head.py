@@ -173,3 +173,16 @@ def test_centre_distance_suppression_keeps_neighbours_the_max_pool_merges():
     ys = sorted(float(v) for v in kept["dense_agent_states"][0, kept["dense_agent_labels"][0] > 0, 1])
     assert ys == pytest.approx([-4.2, 0.2, 3.7], abs=1e-5)  # y = -8 + (col + 0.5 + offset) * 2
     assert kept["dense_agent_velocities"].shape == (1, 4, 2)
+
+
+def test_the_decode_radius_is_a_config_option_that_changes_no_weights():
+    from pie_agent.config import PIEConfig
+    from pie_agent.model.pie import PIEModel
+
+    plain = PIEModel(PIEConfig.tiny(dense_agent_head=True))
+    wide = PIEModel(PIEConfig.tiny(dense_agent_head=True, dense_decode_radius_m=2.5))
+    assert wide.dense_agent_head.suppression_radius_m == 2.5 and plain.dense_agent_head.suppression_radius_m == 0.0
+    wide.load_state_dict(plain.state_dict())  # same keys and shapes: a trained checkpoint decodes either way
+    for bad in (-1.0, float("inf"), True, "2"):
+        with pytest.raises(ValueError, match="dense_decode_radius_m"):
+            PIEConfig.tiny(dense_agent_head=True, dense_decode_radius_m=bad)

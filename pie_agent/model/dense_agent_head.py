@@ -32,9 +32,10 @@ class DenseAgentHead(nn.Module):
     (B, K, 2) of the K strongest local maxima (:func:`decode`)."""
 
     def __init__(self, in_channels: int, bev_radius: float, max_agents: int, hidden_channels: int = 0,
-                 convs: int = 1) -> None:
+                 convs: int = 1, suppression_radius_m: float = 0.0) -> None:
         """``hidden_channels`` (0: ``in_channels``) and ``convs`` set the shared 3x3 conv + ReLU trunk before the two
-        1x1 outputs; the defaults are the first version's head (its checkpoints load unchanged)."""
+        1x1 outputs; the defaults are the first version's head (its checkpoints load unchanged).
+        ``suppression_radius_m``: how :func:`decode` picks the peaks (0: 3x3 max-pool); it adds no weights."""
         super().__init__()
         if convs < 1:
             raise ValueError(f"DenseAgentHead: convs must be >= 1, got {convs}")
@@ -46,12 +47,13 @@ class DenseAgentHead(nn.Module):
         self.heatmap = nn.Conv2d(hidden, 1, 1)
         self.regression = nn.Conv2d(hidden, REGRESSION_CHANNELS, 1)
         nn.init.constant_(self.heatmap.bias, math.log(HEATMAP_PRIOR / (1 - HEATMAP_PRIOR)))
-        self.bev_radius, self.max_agents = bev_radius, max_agents
+        self.bev_radius, self.max_agents, self.suppression_radius_m = bev_radius, max_agents, suppression_radius_m
 
     def forward(self, bev_feature: Tensor) -> Dict[str, Tensor]:
         x = self.shared(bev_feature.float())
         out = {"dense_heatmap": self.heatmap(x), "dense_regression": self.regression(x)}
-        out.update(decode(out["dense_heatmap"], out["dense_regression"], self.bev_radius, self.max_agents))
+        out.update(decode(out["dense_heatmap"], out["dense_regression"], self.bev_radius, self.max_agents,
+                          self.suppression_radius_m))
         return out
 
 

@@ -63,7 +63,8 @@ class PIEModel(nn.Module):
         self.agent_head = AgentHead(d, config.d_ffn, config.bev_radius)
         self.dense_agent_head = DenseAgentHead(
             config.bev_features_channels, config.bev_radius, config.num_bounding_boxes,
-            hidden_channels=config.dense_head_channels, convs=config.dense_head_convs) if config.dense_agent_head else None
+            hidden_channels=config.dense_head_channels, convs=config.dense_head_convs,
+            suppression_radius_m=config.dense_decode_radius_m) if config.dense_agent_head else None
         self.bev_semantic_head = BEVSemanticHead(config.bev_features_channels, config.num_bev_classes,
                                                  config.bev_semantic_frame, config.bev_semantic_front_crop)
         self.velocity_head = VelocityHead(d, config.d_ffn) if config.use_velocity_head else None
