@@ -69,8 +69,8 @@ def load_perception(work: Path):
         return [str(t) for t in saved["tokens"]], saved["dense_agent_states"], saved["dense_agent_labels"]
 
 
-def lidar_loader(work: Path):
-    """A scene loader over the work folder's test split that reads only the LiDAR point clouds."""
+def lidar_loader(work: Path, split: str = "test"):
+    """A scene loader over one split of the work folder's world that reads only the LiDAR point clouds."""
     from hydra.utils import instantiate
 
     from navsim_ext.common.sensors import SensorConfig
@@ -79,7 +79,7 @@ def lidar_loader(work: Path):
 
     world = work / "world"
     return SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
-                       instantiate(split_filter(world, "test")),
+                       instantiate(split_filter(world, split)),
                        sensor_config=SensorConfig(**{**vars(SensorConfig.build_no_sensors()), "lidar_pc": True}))
 
 

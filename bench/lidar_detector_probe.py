@@ -50,18 +50,12 @@ def scene_band_inputs(work: Path, tokens, bands, resolution: int, radius: float,
     """(N, bands - 1, R, R) float16 :func:`pie_agent.features.lidar_band_histograms` of the current sweep of each
     training-split token, read from the work folder's world (the cache keeps one band only)."""
     import torch
-    from hydra.utils import instantiate
     from tqdm import tqdm
 
-    from navsim_ext.common.sensors import SensorConfig
-    from navsim_ext.compat import SceneLoader
+    from bench.detection_visibility import lidar_loader
     from pie_agent.features import lidar_band_histograms
-    from pie_agent.pipeline import split_filter
 
-    world = work / "world"
-    loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic",
-                         instantiate(split_filter(world, "train")),
-                         sensor_config=SensorConfig(**{**vars(SensorConfig.build_no_sensors()), "lidar_pc": True}))
+    loader = lidar_loader(work, "train")
     stacked = []
     for token in tqdm(tokens, desc=desc, unit="scene"):
         cloud = loader.get_agent_input_from_token(token).lidars[-1].lidar_pc
