@@ -60,11 +60,13 @@ def recall_by(values: np.ndarray, found: np.ndarray, edges: Sequence[float], uni
     return out
 
 
-def load_perception(work: Path):
-    """(tokens, (S, K, 5) dense boxes, (S, K) logits) of ``perception.npz`` in the test set's candidate folder."""
-    path = work / "runs" / "candidates_t0" / "perception.npz"
+def load_perception(work: Path, tag: str = ""):
+    """(tokens, (S, K, 5) dense boxes, (S, K) logits) of ``perception<tag>.npz`` in the test set's candidate folder
+    (``tag``: :func:`bench.self_scoring.decode_tag` of another dense decode)."""
+    path = work / "runs" / "candidates_t0" / f"perception{tag}.npz"
     if not path.is_file():
-        raise SystemExit(f"{path} is missing: run bench/self_scoring.py on {work} first (it writes it)")
+        hint = f" --dense-decode-radius {tag[2:]}" if tag else ""
+        raise SystemExit(f"{path} is missing: run bench/self_scoring.py{hint} on {work} first (it writes it)")
     with np.load(path) as saved:
         return [str(t) for t in saved["tokens"]], saved["dense_agent_states"], saved["dense_agent_labels"]
 
@@ -83,7 +85,7 @@ def lidar_loader(work: Path, split: str = "test"):
                        sensor_config=SensorConfig(**{**vars(SensorConfig.build_no_sensors()), "lidar_pc": True}))
 
 
-def scene_rows(work: Path, threshold: float) -> Dict[str, np.ndarray]:
+def scene_rows(work: Path, threshold: float, tag: str = "") -> Dict[str, np.ndarray]:
     """Per current-frame vehicle of every scored test scene: ``returns``, ``distance``, footprint ``area`` (m^2),
     ``found``, ``token`` and, for a missed one, ``unmatched_box_m``: how far the nearest confident box that matched
     no vehicle lies from its centre (inf: found, or no such box) - a box beside the vehicle is a localisation miss -
@@ -95,7 +97,7 @@ def scene_rows(work: Path, threshold: float) -> Dict[str, np.ndarray]:
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.diagnostics import match_agents
 
-    tokens, states, logits = load_perception(work)
+    tokens, states, logits = load_perception(work, tag)
     caches = metric_cache_paths(work, tokens)
     loader = lidar_loader(work)
     rows: Dict[str, List] = {"returns": [], "distance": [], "area": [], "found": [], "token": [],
@@ -144,7 +146,7 @@ def near_clear_misses(rows: Dict[str, np.ndarray]) -> Dict[str, int]:
 
 
 def miss_pictures(work: Path, rows: Dict[str, np.ndarray], count: int, folder: Path, threshold: float,
-                  radius: float = 40.0) -> List[str]:
+                  tag: str = "", radius: float = 40.0) -> List[str]:
     """PNGs of the ``count`` test scenes with the most near, well-seen misses: the current sweep's returns above
     0.2 m (what PIE's LiDAR histogram keeps) coloured by height, the true vehicles (green: found, red: missed; their
     returns between :data:`Z_RANGE` written beside them) and PIE's confident dense boxes (dashed)."""
@@ -160,7 +162,7 @@ def miss_pictures(work: Path, rows: Dict[str, np.ndarray], count: int, folder: P
     worst = sorted(near_clear_misses(rows).items(), key=lambda item: (-item[1], item[0]))[:count]
     if not worst:
         return []
-    tokens, states, logits = load_perception(work)
+    tokens, states, logits = load_perception(work, tag)
     caches, loader = metric_cache_paths(work, [t for t, _ in worst]), lidar_loader(work)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
@@ -201,21 +203,25 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
     parser.add_argument("--pictures", type=int, default=0,
                         help="PNGs of the N test scenes with the most near, well-seen misses (<work>/detection_misses/)")
+    parser.add_argument("--dense-decode-radius", type=float, default=None, metavar="M",
+                        help="read the perception bench/self_scoring.py --dense-decode-radius M wrote")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "detection_visibility.json"))
     args = parser.parse_args(argv)
     if args.pictures < 0:
         raise SystemExit(f"--pictures {args.pictures} must be >= 0")
+    from bench.self_scoring import decode_tag
     from bench.self_scoring_analysis import scene_kinds, site_masks
 
     work = Path(args.work)
-    rows = scene_rows(work, args.threshold)
+    tag = decode_tag(args.dense_decode_radius)
+    rows = scene_rows(work, args.threshold, tag)
     inside = rows["distance"] < DISTANCE_BINS[-1]  # the BEV square's inscribed circle: where the head can see
     clear = (rows["distance"] < 32.0) & (rows["returns"] >= 10)  # near and well seen: nothing hides these
     found = rows["found"].astype(bool)
     by_site = {site: recall_by(rows["returns"][inside & mask], rows["found"][inside & mask], (0, 1, 10))
                for site, mask in site_masks(scene_kinds(work), list(rows["token"])).items()}
     result = {"benchmark": "detection_visibility", "work": str(work), "threshold": args.threshold,
-              "z_range_m": list(Z_RANGE), "vehicles": int(inside.sum()),
+              "dense_decode_radius_m": args.dense_decode_radius, "z_range_m": list(Z_RANGE), "vehicles": int(inside.sum()),
               "recall": round(float(rows["found"][inside].mean()), 3) if inside.any() else None,
               "by_returns": recall_by(rows["returns"][inside], rows["found"][inside], RETURN_BINS),
               "by_distance": recall_by(rows["distance"], rows["found"], DISTANCE_BINS, " m"),
@@ -227,7 +233,8 @@ def main(argv: List[str] = None) -> int:
               "by_site_and_returns": by_site,
               "near_clear_misses_by_unmatched_box": unmatched_counts(rows["unmatched_box_m"][clear & ~found]),
               "near_clear_by_neighbour": recall_by(rows["neighbour_m"][clear], found[clear], NEIGHBOUR_BINS, " m"),
-              "pictures": miss_pictures(work, rows, args.pictures, work / "detection_misses", args.threshold)}
+              "pictures": miss_pictures(work, rows, args.pictures, work / f"detection_misses{tag}", args.threshold,
+                                        tag)}
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(json.dumps({k: result[k] for k in ("vehicles", "recall", "by_returns", "by_distance")}, indent=1))
     print(f"-> {args.out}")

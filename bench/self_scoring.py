@@ -39,7 +39,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -60,11 +60,13 @@ SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles", "found_tr
 OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyond its 4 s still counts
 
 
-def _agent(work: Path, label: str, checkpoint: str, preset: str):
+def _agent(work: Path, label: str, checkpoint: str, preset: str, decode_radius: Optional[float] = None):
     from pie_agent.agent import PIEAgent, stored_config
 
     config = stored_config(checkpoint) or {"preset": preset}
     config.update(anchor_path=str(work / "runs" / "anchors.npz"), inference_start_timestep=int(label.lstrip("t")))
+    if decode_radius is not None:  # the dense head's decode only: same weights, same candidates
+        config["dense_decode_radius_m"] = decode_radius
     agent = PIEAgent(config=config, checkpoint_path=checkpoint)
     agent.initialize()
     return agent
@@ -93,20 +95,26 @@ def _seeded_pass(agent, work: Path, split: str, tokens: List[str]):
     return collect_candidates(agent, loader, tokens, seed=0, keep=keep)
 
 
+def decode_tag(decode_radius: Optional[float]) -> str:
+    """The file-name suffix of perception made with another dense decode (``""``: the checkpoint's own)."""
+    return "" if decode_radius is None else f"_r{decode_radius:g}"
+
+
 def perception(work: Path, label: str, checkpoint: str, preset: str, scored: Dict[str, np.ndarray],
-               split: str = "test") -> Dict:
+               split: str = "test", decode_radius: Optional[float] = None) -> Dict:
     """PIE's box / label / velocity predictions of every head it has, for the tokens of the ``split``'s scored set
-    in order: read from ``<its folder>/perception.npz`` or made by one seeded pass that must reproduce
-    ``scored['candidates']`` (else SystemExit)."""
+    in order: read from ``<its folder>/perception<tag>.npz`` or made by one seeded pass that must reproduce
+    ``scored['candidates']`` (else SystemExit); ``decode_radius``: the dense head decoded with that
+    ``PIEConfig.dense_decode_radius_m`` instead of the checkpoint's (:func:`decode_tag` names its file)."""
     folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
-    path = folder / "perception.npz"
+    path = folder / f"perception{decode_tag(decode_radius)}.npz"
     tokens = [str(t) for t in scored["tokens"]]
     if path.is_file():
         with np.load(path) as saved:
             if [str(t) for t in saved["tokens"]] == tokens:
                 return {key: saved[key] for key in saved.files if key != "tokens"}
         raise SystemExit(f"{path}: its tokens are not those of the scored {split} set (delete it to recompute)")
-    found = _seeded_pass(_agent(work, label, checkpoint, preset), work, split, tokens)
+    found = _seeded_pass(_agent(work, label, checkpoint, preset, decode_radius), work, split, tokens)
     if not np.allclose(found.candidates, scored["candidates"], atol=1e-4):
         raise SystemExit(f"{checkpoint}: the candidates of a seeded pass differ from the scored {split} set in "
                          f"{folder}: not the checkpoint (or inference) that folder was scored with")
@@ -221,11 +229,12 @@ def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray],
 
 
 def stored_worlds(work: Path, label: str, cache_root: str, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray],
-                  prefix: str, threshold: float, n: int, sources=SOURCES, desc: str = "self-scoring"):
+                  prefix: str, threshold: float, n: int, sources=SOURCES, desc: str = "self-scoring", tag: str = ""):
     """:func:`all_scene_worlds`, kept in ``<work>/runs/candidates_<label>/self_scoring/``: reused when the file's
-    sources, tokens and candidates are these (a rerun for other picks or fits skips the scoring), else redone."""
+    sources, tokens and candidates are these (a rerun for other picks or fits skips the scoring), else redone;
+    ``tag``: :func:`decode_tag` of the perception the worlds hold."""
     folder = work / "runs" / f"candidates_{label}" / "self_scoring"
-    path = folder / f"worlds_{cache_root}_{prefix or 'query_'}{threshold:g}_{n}.npz"
+    path = folder / f"worlds_{cache_root}_{prefix or 'query_'}{threshold:g}_{n}{tag}.npz"
     tokens, candidates = [str(t) for t in scored["tokens"][:n]], np.asarray(scored["candidates"][:n])
     if path.is_file():
         with np.load(path) as saved:
@@ -266,7 +275,7 @@ def evaluate(args) -> Dict[str, Any]:
     checkpoint, sets = scored_sets(args)
     test, work = sets["test"], Path(args.work)
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
-    kept = perception(work, args.label, checkpoint, args.preset, test)
+    kept = perception(work, args.label, checkpoint, args.preset, test, decode_radius=args.dense_decode_radius)
     prefix = HEADS[args.boxes]
     if f"{prefix}agent_states" not in kept:
         raise SystemExit(f"{checkpoint}: no {args.boxes} head's boxes (dense_agent_head=false?): use --boxes query")
@@ -274,7 +283,8 @@ def evaluate(args) -> Dict[str, Any]:
     with torch.no_grad():
         learned = load_scorer(scorer_path).eval()(torch.as_tensor(test["features"][:n], dtype=torch.float32)).numpy()
     started = time.perf_counter()
-    worlds, counts = stored_worlds(work, args.label, "metric_cache_v2", test, kept, prefix, args.threshold, n)
+    worlds, counts = stored_worlds(work, args.label, "metric_cache_v2", test, kept, prefix, args.threshold, n,
+                                   tag=decode_tag(args.dense_decode_radius))
     seconds = round(time.perf_counter() - started, 1)
     tokens = [str(t) for t in test["tokens"][:n]]
     rows, scores, epdms = np.arange(n), test["scores"][:n], test["epdms"][:n]
@@ -305,7 +315,7 @@ def evaluate(args) -> Dict[str, Any]:
     return {"benchmark": "self_scoring", "machine": {"python": platform.python_version(),
                                                      "processor": platform.processor(), "torch_threads": args.threads},
             "work": str(args.work), "label": args.label, "checkpoint": checkpoint, "boxes": args.boxes,
-            "threshold": args.threshold, "test_scenes": n, "lead_brake": BRAKE, "scoring_seconds": seconds,
+            "threshold": args.threshold, "dense_decode_radius_m": args.dense_decode_radius, "test_scenes": n, "lead_brake": BRAKE, "scoring_seconds": seconds,
             "perception": {"detected_per_scene": round(float(np.mean(counts["detected"])), 2),
                            "true_vehicles_per_scene": round(float(np.mean(counts["true_vehicles"])), 2),
                            "scenes_with_route_lead": int(leads.sum()),
@@ -324,9 +334,10 @@ def fits(args, work: Path, checkpoint: str, sets: Dict, test_worlds: Dict[str, n
     those scenes, so it sees them better than the test scenes: the fits may trust the columns too much)."""
     train = sets["train"]
     m = len(train["epdms"]) if not args.scenes else min(args.scenes, len(train["epdms"]))
-    kept = perception(work, args.label, checkpoint, args.preset, train, "train")
+    kept = perception(work, args.label, checkpoint, args.preset, train, "train", args.dense_decode_radius)
     train_worlds, _ = stored_worlds(work, args.label + "_train", "metric_cache_scorer_train_v2", train, kept,
-                                    HEADS[args.boxes], args.threshold, m, ("perceived",), "self-scoring (fit scenes)")
+                                    HEADS[args.boxes], args.threshold, m, ("perceived",), "self-scoring (fit scenes)",
+                                    decode_tag(args.dense_decode_radius))
     return fits_with_worlds(train, sets["test"], train_worlds, test_worlds, n, args.fit_seeds)
 
 
@@ -341,11 +352,16 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--scenes", type=int, default=0, help="only the first N test scenes (0: all)")
     parser.add_argument("--fit-seeds", type=int, default=0, help="> 0: also refit the re-ranker with the perceived "
                         "worlds as columns on the training scenes (their perception too), this many seeds")
+    parser.add_argument("--dense-decode-radius", type=float, default=None, metavar="M",
+                        help="decode the dense head's boxes with this PIEConfig.dense_decode_radius_m (centre-distance "
+                        "suppression, 0: the 3x3 max-pool) instead of the checkpoint's; no retraining")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "self_scoring.json"))
     args = parser.parse_args(argv)
     if not 0.0 < args.threshold < 1.0 or args.scenes < 0 or args.fit_seeds < 0:
         raise SystemExit(f"--threshold {args.threshold} must be in (0, 1), --scenes {args.scenes} and --fit-seeds "
                          f"{args.fit_seeds} >= 0")
+    if args.dense_decode_radius is not None and not 0.0 <= args.dense_decode_radius < float("inf"):
+        raise SystemExit(f"--dense-decode-radius {args.dense_decode_radius} must be a finite distance >= 0 (m)")
     write_result(evaluate(args), args.out)
     return 0
 

@@ -33,6 +33,10 @@ def test_a_folder_without_perception_is_refused_by_name(tmp_path):
     vis = bench_module("detection_visibility")
     with pytest.raises(SystemExit, match="perception.npz is missing"):
         vis.main(["--work", str(tmp_path), "--out", str(tmp_path / "out.json")])
+    # another decode's perception is its own file, and the message says which self_scoring run writes it
+    with pytest.raises(SystemExit, match=r"perception_r2.5.npz is missing: run bench/self_scoring.py "
+                                         r"--dense-decode-radius 2.5"):
+        vis.main(["--work", str(tmp_path), "--dense-decode-radius", "2.5", "--out", str(tmp_path / "out.json")])
 
 
 def test_the_open_last_bin_holds_inf_and_misses_are_counted_by_the_nearest_free_box():

@@ -245,3 +245,41 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     blind = json.loads(out.read_text())
     assert blind["perception"]["route_lead_found"] == 0 and blind["fits"] == {}
     assert blind["picks"]["true_rule"]["test_epdms"] == 90.0
+    # another dense decode reads (and keys its worlds by) its own perception file: here one that believes no box
+    np.savez(runs / "candidates_t0" / "perception_r2.5.npz", tokens=np.asarray(tokens[::-1]), **kept)
+    with pytest.raises(SystemExit, match="perception_r2.5.npz: its tokens"):  # the file exists, other scenes
+        bench.main(["--work", str(tmp_path), "--out", str(out), "--dense-decode-radius", "2.5", "--threads", "1"])
+    np.savez(runs / "candidates_t0" / "perception_r2.5.npz", tokens=np.asarray(tokens),
+             **{**kept, "dense_agent_labels": np.full((n, 2), -30.0)})
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--dense-decode-radius", "2.5",
+                       "--threads", "1"]) == 0
+    decoded = json.loads(out.read_text())
+    assert decoded["dense_decode_radius_m"] == 2.5 and decoded["perception"]["route_lead_found"] == 0
+    assert (runs / "candidates_t0" / "self_scoring" / "worlds_metric_cache_v2_dense_0.5_10_r2.5.npz").is_file()
+    assert result["dense_decode_radius_m"] is None  # the first run: the checkpoint's own decode
+    for bad in ("-1", "inf", "nan"):
+        with pytest.raises(SystemExit, match="--dense-decode-radius"):
+            bench.main(["--work", str(tmp_path), "--out", str(out), "--dense-decode-radius", bad])
+
+
+def test_a_dense_decode_radius_reaches_the_agent_config(tmp_path, monkeypatch):
+    """The option changes the agent's decode only: the stored config otherwise, the anchors and start kept."""
+    import pie_agent.agent as agent_module
+
+    bench = _bench()
+    built = []
+
+    class _Recorder:
+        def __init__(self, config, checkpoint_path):
+            built.append((config, checkpoint_path))
+
+        def initialize(self):
+            pass
+
+    monkeypatch.setattr(agent_module, "PIEAgent", _Recorder)
+    monkeypatch.setattr(agent_module, "stored_config", lambda path: {"preset": "small", "dense_agent_head": True})
+    bench._agent(tmp_path, "t0", "x.ckpt", "small", 2.5)
+    bench._agent(tmp_path, "t3", "x.ckpt", "small")
+    assert built[0][0]["dense_decode_radius_m"] == 2.5 and built[0][0]["dense_agent_head"] is True
+    assert "dense_decode_radius_m" not in built[1][0] and built[1][0]["inference_start_timestep"] == 3
+    assert bench.decode_tag(None) == "" and bench.decode_tag(2.5) == "_r2.5" and bench.decode_tag(0.0) == "_r0"
