@@ -26,6 +26,9 @@ and the raw map's DAC of the same tracked paths. PIE's predictions come from one
 reproduce the scored candidates (checked), kept as ``<work>/runs/candidates_<label>/perception.npz``; the scored
 worlds are kept under ``.../self_scoring/`` (a rerun with the same scenes, candidates and threshold reads them).
 
+``--dense-decode-radius M`` decodes the dense head's boxes with ``PIEConfig.dense_decode_radius_m = M`` instead of
+the checkpoint's (no retraining; its perception and worlds files carry ``_rM``).
+
 ``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns
 (:data:`bench.self_scoring_analysis.VARIANTS`: all nine; NC and TTC only, the map-free part; the true map's DAC,
 DDC, LK, TLC and EP together and one by one), on the training scenes' own perception.
