@@ -256,6 +256,16 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     decoded = json.loads(out.read_text())
     assert decoded["dense_decode_radius_m"] == 2.5 and decoded["perception"]["route_lead_found"] == 0
     assert (runs / "candidates_t0" / "self_scoring" / "worlds_metric_cache_v2_dense_0.5_10_r2.5.npz").is_file()
+    # bench/costly_misses.py on the same folder: with the exact lead nothing is missed; in the world where the lead's
+    # box is not believed, the found-only rule rams it and the true-vehicles rule does not, in all ten scenes
+    costly = bench_module("costly_misses")
+    assert costly.main(["--work", str(tmp_path), "--out", str(tmp_path / "c.json")]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["summary"]["scenes"] == 0
+    assert costly.main(["--work", str(tmp_path), "--dense-decode-radius", "2.5", "--out", str(tmp_path / "c.json")]) == 0
+    missed = json.loads((tmp_path / "c.json").read_text())
+    assert missed["found_true_rule_collides"] == n and missed["true_vehicles_rule_collides"] == 0
+    assert missed["summary"]["seen_not_believed"] == n and missed["summary"]["in_ego_lane_ahead"] == n
+    assert all(row["box_m"] == pytest.approx(0.0, abs=1e-6) for row in missed["scenes"])
     assert result["dense_decode_radius_m"] is None  # the first run: the checkpoint's own decode
     for bad in ("-1", "inf", "nan"):
         with pytest.raises(SystemExit, match="--dense-decode-radius"):
