@@ -96,6 +96,7 @@ def evaluate(work: Path, threshold: float, tag: str = "") -> Dict[str, Any]:
     tokens, boxes, logits = load_perception(work, tag)
     found = sorted((folder / "self_scoring").glob(f"worlds_metric_cache_v2_dense_{threshold:g}_*{tag}.npz"))
     found = [path for path in found if tag or "_r" not in path.name]
+    found.sort(key=lambda path: int(path.stem[:len(path.stem) - len(tag)].rsplit("_", 1)[1]))  # most scenes last
     if not found:
         raise SystemExit(f"{folder / 'self_scoring'}: no dense-box worlds at threshold {threshold:g}{tag}: run "
                          f"bench/self_scoring.py --threshold {threshold:g} on {work} first")
