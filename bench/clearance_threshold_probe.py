@@ -42,19 +42,18 @@ def clearance_columns(candidates: np.ndarray, boxes: Dict[str, np.ndarray], thre
     """(N, K, P, 3) candidates and the dense head's ``dense_agent_states`` (N, M, 5), ``dense_agent_labels`` (N, M)
     logits, ``dense_agent_velocities`` (N, M, 2) -> (N, K, 2 + P): the re-ranker's minimum clearance, overlap share
     and per-pose clearance columns, scaled as :func:`pie_agent.candidate_scorer.candidate_features` scales them,
-    counting the boxes of sigmoid >= ``threshold``."""
+    counting the boxes of sigmoid >= ``threshold`` (:func:`pie_agent.agent_clearance.clearance_columns`)."""
     import torch
 
-    from pie_agent.agent_clearance import agent_clearance
+    from pie_agent.agent_clearance import agent_clearance, clearance_columns as scaled
 
     keys = ("dense_agent_states", "dense_agent_labels", "dense_agent_velocities")
     out = []
     for start in range(0, len(candidates), batch):
         pred = {key: torch.as_tensor(boxes[key][start:start + batch]).float() for key in keys}
-        per_pose = agent_clearance(torch.as_tensor(candidates[start:start + batch]).float(), pred, threshold, DT)
-        summary = torch.stack([per_pose.amin(dim=-1).clamp(-5.0, 20.0) / 10.0,
-                               (per_pose < 0).float().sum(dim=-1) / per_pose.shape[-1]], dim=-1)
-        out.append(torch.cat([summary, per_pose.clamp(-5.0, 20.0) / 10.0], dim=-1).numpy())
+        lowest, overlap, per_pose = scaled(
+            agent_clearance(torch.as_tensor(candidates[start:start + batch]).float(), pred, threshold, DT))
+        out.append(torch.cat([torch.stack([lowest, overlap], dim=-1), per_pose], dim=-1).numpy())
     return np.concatenate(out)
 
 

@@ -88,27 +88,25 @@ def summary(rows: List[Dict[str, Any]], threshold: float) -> Dict[str, int]:
 def evaluate(work: Path, threshold: float, tag: str = "") -> Dict[str, Any]:
     from bench.detection_visibility import load_perception
     from bench.reranker_ceilings import metric_cache_paths
-    from bench.self_scoring import picks
+    from bench.self_scoring import HEADS, picks, worlds_path
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.candidate_scorer import SUBSCORE_NAMES
 
     folder = work / "runs" / "candidates_t0"
     tokens, boxes, logits = load_perception(work, tag)
-    found = sorted((folder / "self_scoring").glob(f"worlds_metric_cache_v2_dense_{threshold:g}_*{tag}.npz"))
-    found = [path for path in found if tag or "_r" not in path.name]
-    found.sort(key=lambda path: int(path.stem[:len(path.stem) - len(tag)].rsplit("_", 1)[1]))  # most scenes last
-    if not found:
-        raise SystemExit(f"{folder / 'self_scoring'}: no dense-box worlds at threshold {threshold:g}{tag}: run "
+    n = len(tokens)  # self_scoring's perception covers every scored test scene
+    path = worlds_path(work, "t0", "metric_cache_v2", HEADS["dense"], threshold, n, tag)
+    if not path.is_file():
+        raise SystemExit(f"{path.parent}: no dense-box worlds at threshold {threshold:g}{tag}: run "
                          f"bench/self_scoring.py --threshold {threshold:g} on {work} first")
-    with np.load(found[-1]) as saved:
+    with np.load(path) as saved:
         worlds = {key[6:]: saved[key] for key in saved.files if key.startswith("world_")}
         scored_tokens = [str(t) for t in saved["tokens"]]
     with np.load(folder / "test_set.npz") as test:
-        n = len(scored_tokens)
-        if [str(t) for t in test["tokens"][:n]] != scored_tokens or tokens[:n] != scored_tokens:
-            raise SystemExit(f"{found[-1]}: its tokens are not the test set's / perception's first {n}")
-        scores, candidates = test["scores"][:n], test["candidates"][:n]
-        collided = test["subscores"][:n, :, SUBSCORE_NAMES.index("no_at_fault_collisions")] < 1.0  # (N, K)
+        if [str(t) for t in test["tokens"]] != scored_tokens or tokens != scored_tokens:
+            raise SystemExit(f"{path}: its tokens are not the test set's / perception's first {n}")
+        scores, candidates = test["scores"], test["candidates"]
+        collided = test["subscores"][..., SUBSCORE_NAMES.index("no_at_fault_collisions")] < 1.0  # (N, K)
     chosen = picks(worlds, scores, scores)
     rows_index = np.arange(n)
     found_hits = collided[rows_index, chosen["found_true_rule"]]

@@ -231,13 +231,19 @@ def all_scene_worlds(work: Path, cache_root: str, scored: Dict[str, np.ndarray],
         {key: np.array(value) for key, value in counts.items()}
 
 
+def worlds_path(work: Path, label: str, cache_root: str, prefix: str, threshold: float, n: int, tag: str = "") -> Path:
+    """Where :func:`stored_worlds` keeps the worlds of the first ``n`` scenes (``tag``: :func:`decode_tag`)."""
+    return (work / "runs" / f"candidates_{label}" / "self_scoring"
+            / f"worlds_{cache_root}_{prefix or 'query_'}{threshold:g}_{n}{tag}.npz")
+
+
 def stored_worlds(work: Path, label: str, cache_root: str, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray],
                   prefix: str, threshold: float, n: int, sources=SOURCES, desc: str = "self-scoring", tag: str = ""):
     """:func:`all_scene_worlds`, kept in ``<work>/runs/candidates_<label>/self_scoring/``: reused when the file's
     sources, tokens and candidates are these (a rerun for other picks or fits skips the scoring), else redone;
     ``tag``: :func:`decode_tag` of the perception the worlds hold."""
-    folder = work / "runs" / f"candidates_{label}" / "self_scoring"
-    path = folder / f"worlds_{cache_root}_{prefix or 'query_'}{threshold:g}_{n}{tag}.npz"
+    path = worlds_path(work, label, cache_root, prefix, threshold, n, tag)
+    folder = path.parent
     tokens, candidates = [str(t) for t in scored["tokens"][:n]], np.asarray(scored["candidates"][:n])
     if path.is_file():
         with np.load(path) as saved:

@@ -37,3 +37,11 @@ def agent_clearance(poses: torch.Tensor, pred: Mapping[str, torch.Tensor], thres
     gap = (poses[:, :, :, None, :2] - future[:, None]).norm(dim=-1) - radius[:, None, None] - EGO_RADIUS  # (B,K,P,N)
     gap = gap.masked_fill(~confident[:, None, None, :], FREE)
     return gap.amin(dim=-1) if gap.shape[-1] else torch.full(poses.shape[:3], FREE)
+
+
+def clearance_columns(per_pose: torch.Tensor):
+    """(B, K, P) :func:`agent_clearance` -> the re-ranker's scaled columns: ``min_clearance`` (B, K),
+    ``overlap_steps`` (B, K: the share of poses with a negative gap) and the per-pose ``clearance_i`` (B, K, P); the
+    gap is clamped to [-5, 20] m and divided by 10 so it stays in the features' range."""
+    scaled = per_pose.clamp(-5.0, 20.0) / 10.0
+    return scaled.amin(dim=-1), (per_pose < 0).float().sum(dim=-1) / per_pose.shape[-1], scaled

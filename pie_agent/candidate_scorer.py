@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from navsim_ext.pdm.config import PDMScorerConfig
-from pie_agent.agent_clearance import agent_clearance
+from pie_agent.agent_clearance import agent_clearance, clearance_columns
 from pie_agent.candidate_comfort import COMFORT_FEATURE_NAMES, comfort_features
 from pie_agent.lidar_clearance import CLEARANCE_CAP, LIDAR_BLOCKED, footprint_grid, lidar_clearance, return_distance
 from pie_agent.lidar_motion import MOTION_NAMES, motion_features
@@ -120,7 +120,7 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     yaw_rate = torch.atan2(torch.sin(torch.diff(heading, dim=-1)), torch.cos(torch.diff(heading, dim=-1))) / DT
     progress = steps.norm(dim=-1).sum(dim=-1)  # path length (B, K)
     per_pose_clearance = agent_clearance(poses, pred, agent_threshold, DT)  # (B, K, P)
-    clearance, overlaps = per_pose_clearance.amin(dim=-1), (per_pose_clearance < 0).float().sum(dim=-1)
+    min_clearance, overlap_share, pose_clearance = clearance_columns(per_pose_clearance)
     lidar_distance = return_distance(lidar, bev_radius)  # distance maps: computed once, read along poses and path
     edge_map = edge_distance(pred["bev_semantic_map"], bev_radius, threshold, EDGE_CAP)
     to_returns = lidar_clearance(lidar, poses, bev_radius, distance=lidar_distance)  # (B, K, P) m, <= CLEARANCE_CAP
@@ -135,14 +135,14 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
                progress / progress.max(dim=-1, keepdim=True).values.clamp(min=1.0),
                (speed[..., 0] - ego_speed[..., 0]) / 5.0, accel.abs().amax(dim=-1) / 5.0,
                jerk.abs().amax(dim=-1) / 10.0, yaw_rate.abs().amax(dim=-1), poses[..., -1, 1] / 10.0,
-               clearance.clamp(-5.0, 20.0) / 10.0, overlaps / p, to_best / 10.0, agreement / 10.0,
+               min_clearance, overlap_share, to_best / 10.0, agreement / 10.0,
                to_returns.amin(dim=-1) / CLEARANCE_CAP, (to_returns < LIDAR_BLOCKED).float().sum(dim=-1) / p,
                edge.amin(dim=-1) / EDGE_CAP]
     drivable, inside = sample_bev(drivable_probability(pred["bev_semantic_map"]), poses[..., :2].reshape(b, k * p, 2),
                                   bev_radius)
     drivable = torch.where(inside, drivable, torch.ones_like(drivable)).reshape(b, k, p)  # unknown: not held against
     profile = [poses[..., 0] / 40.0, poses[..., 1] / 10.0, poses[..., 2], drivable,
-               per_pose_clearance.clamp(-5.0, 20.0) / 10.0, to_returns / CLEARANCE_CAP, edge / EDGE_CAP]
+               pose_clearance, to_returns / CLEARANCE_CAP, edge / EDGE_CAP]
     status = status.float()
     context = torch.cat([status[:, :4], status[:, 4:6] / 10.0, status[:, 6:8] / 5.0], dim=-1)[:, None].expand(b, k, 8)
     features = torch.cat([torch.stack(summary, dim=-1), *profile, context], dim=-1).float()
