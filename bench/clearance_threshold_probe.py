@@ -10,6 +10,10 @@ threshold 0.3 self-scoring's world of the found vehicles nearly equals the world
 the map-free re-ranker can use those boxes the same way. The 0.5 row recomputes the stored columns (checked to
 1e-4) and must reproduce the bench's own fits.
 
+``--lidar-velocity-search M`` moves the same boxes at the velocities measured from the two LiDAR sweeps
+(``perception_lvM.npz``, from ``bench/self_scoring.py --lidar-velocity-search M``, :mod:`pie_agent.lidar_box_velocity`)
+instead of the network's; its boxes must be those of ``perception.npz``, whose velocities make the 0.5 check.
+
     python bench/clearance_threshold_probe.py --work /work/learn29 --out bench/results/clearance_threshold_probe.json
 """
 from __future__ import annotations
@@ -57,14 +61,20 @@ def clearance_columns(candidates: np.ndarray, boxes: Dict[str, np.ndarray], thre
     return np.concatenate(out)
 
 
-def _scored(work: Path, label: str, split: str) -> Dict[str, np.ndarray]:
-    """A scored set of the folder with its kept perception, restricted to the scenes the perception covers."""
+DENSE_KEYS = ("dense_agent_states", "dense_agent_labels", "dense_agent_velocities")
+
+
+def _scored(work: Path, label: str, split: str, tag: str = "") -> Dict[str, np.ndarray]:
+    """A scored set of the folder with its kept perception, restricted to the scenes the perception covers;
+    ``tag`` (:func:`bench.self_scoring.decode_tag` of LiDAR-measured velocities): the velocities of
+    ``perception<tag>.npz`` for the same boxes, the network's kept as ``network_velocities``."""
     folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
     name = "training_set.npz" if split == "train" else "test_set.npz"
-    for path in (folder / name, folder / "perception.npz"):
+    for path in (folder / name, folder / "perception.npz", folder / f"perception{tag}.npz"):
         if not path.is_file():
+            option = f" --lidar-velocity-search {tag[3:]}" if tag else ""
             raise SystemExit(f"{path} is missing: run bench/learning.py --candidate-oracle and bench/self_scoring.py "
-                             f"--fit-seeds 1 on {work} first")
+                             f"--fit-seeds 1{option} on {work} first")
     with np.load(folder / name) as saved, np.load(folder / "perception.npz") as seen:
         m = len(seen["tokens"])
         if [str(t) for t in seen["tokens"]] != [str(t) for t in saved["tokens"][:m]]:
@@ -72,29 +82,41 @@ def _scored(work: Path, label: str, split: str) -> Dict[str, np.ndarray]:
         if "dense_agent_states" not in seen.files:
             raise SystemExit(f"{folder / 'perception.npz'}: no dense head boxes (dense_agent_head=false?)")
         out = {key: saved[key][:m] for key in ("features", "epdms", "candidates", "tokens")}
-        out.update({key: seen[key] for key in ("dense_agent_states", "dense_agent_labels", "dense_agent_velocities")})
+        out.update({key: seen[key] for key in DENSE_KEYS})
+    if tag:
+        with np.load(folder / f"perception{tag}.npz") as other:
+            if [str(t) for t in other["tokens"]] != [str(t) for t in out["tokens"]] or \
+                    any(not np.array_equal(other[key], out[key]) for key in DENSE_KEYS[:2]):
+                raise SystemExit(f"{folder / f'perception{tag}.npz'}: not the boxes of perception.npz (other tokens, "
+                                 "boxes or logits): only the velocities may differ")
+            out["network_velocities"], out["dense_agent_velocities"] = out["dense_agent_velocities"], \
+                other["dense_agent_velocities"]
     return out
 
 
-def evaluate(work: Path, label: str, thresholds: Sequence[float], seeds: int) -> Dict[str, Any]:
+def evaluate(work: Path, label: str, thresholds: Sequence[float], seeds: int, tag: str = "") -> Dict[str, Any]:
     import torch
 
     from pie_agent.candidate_scorer import fit_scorer
 
-    train, test = _scored(work, label, "train"), _scored(work, label, "test")
+    train, test = _scored(work, label, "train", tag), _scored(work, label, "test", tag)
     columns = clearance_column_indices()
     rows = np.arange(len(test["epdms"]))
     result: Dict[str, Any] = {"benchmark": "clearance_threshold_probe", "work": str(work), "label": label,
-                              "train_scenes": len(train["epdms"]), "test_scenes": len(test["epdms"]),
+                              "velocities": f"perception{tag}.npz", "train_scenes": len(train["epdms"]),
+                              "test_scenes": len(test["epdms"]),
                               "thresholds": {}}
     for threshold in thresholds:
         sets = []
         for scored in (train, test):
             x = scored["features"].copy()
             new = clearance_columns(scored["candidates"], scored, threshold)
-            if threshold == 0.5 and not np.allclose(x[..., columns], new, atol=1e-4):
-                raise SystemExit(f"{work}: the recomputed clearance columns at 0.5 differ from the stored ones "
-                                 f"(max {np.abs(x[..., columns] - new).max():.3g}): another feature layout?")
+            if threshold == 0.5:  # the network's velocities must give the stored columns back
+                check = new if not tag else clearance_columns(
+                    scored["candidates"], dict(scored, dense_agent_velocities=scored["network_velocities"]), 0.5)
+                if not np.allclose(x[..., columns], check, atol=1e-4):
+                    raise SystemExit(f"{work}: the recomputed clearance columns at 0.5 differ from the stored ones "
+                                     f"(max {np.abs(x[..., columns] - check).max():.3g}): another feature layout?")
             x[..., columns] = new
             sets.append(x.astype(np.float32))
         picks = []
@@ -115,6 +137,8 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
     parser.add_argument("--thresholds", default="0.5,0.3,0.2", help="comma-separated box thresholds in (0, 1)")
     parser.add_argument("--fit-seeds", type=int, default=3)
+    parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
+                        help="move the boxes at the LiDAR-measured velocities of perception_lvM.npz")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "clearance_threshold_probe.json"))
     args = parser.parse_args(argv)
@@ -127,7 +151,12 @@ def main(argv: List[str] = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    result = evaluate(Path(args.work), args.label, thresholds, args.fit_seeds)
+    if args.lidar_velocity_search is not None and not 0.0 < args.lidar_velocity_search < float("inf"):
+        raise SystemExit(f"--lidar-velocity-search {args.lidar_velocity_search} must be a finite distance > 0 (m)")
+    from bench.self_scoring import decode_tag
+
+    result = evaluate(Path(args.work), args.label, thresholds, args.fit_seeds,
+                      decode_tag(None, args.lidar_velocity_search))
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(f"-> {args.out}")
     return 0

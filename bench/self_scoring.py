@@ -27,7 +27,9 @@ reproduce the scored candidates (checked), kept as ``<work>/runs/candidates_<lab
 worlds are kept under ``.../self_scoring/`` (a rerun with the same scenes, candidates and threshold reads them).
 
 ``--dense-decode-radius M`` decodes the dense head's boxes with ``PIEConfig.dense_decode_radius_m = M`` instead of
-the checkpoint's (no retraining; its perception and worlds files carry ``_rM``).
+the checkpoint's (no retraining; its perception and worlds files carry ``_rM``). ``--lidar-velocity-search M`` gives
+the dense boxes the velocities measured from the two LiDAR sweeps (``PIEConfig.dense_velocity_lidar_search_m = M``,
+:mod:`pie_agent.lidar_box_velocity`; files ``_lvM``): the same boxes, another velocity.
 
 ``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns
 (:data:`bench.self_scoring_analysis.VARIANTS`: all nine; NC and TTC only, the map-free part; the true map's DAC,
@@ -63,13 +65,16 @@ SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles", "found_tr
 OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyond its 4 s still counts
 
 
-def _agent(work: Path, label: str, checkpoint: str, preset: str, decode_radius: Optional[float] = None):
+def _agent(work: Path, label: str, checkpoint: str, preset: str, decode_radius: Optional[float] = None,
+           lidar_search: Optional[float] = None):
     from pie_agent.agent import PIEAgent, stored_config
 
     config = stored_config(checkpoint) or {"preset": preset}
     config.update(anchor_path=str(work / "runs" / "anchors.npz"), inference_start_timestep=int(label.lstrip("t")))
     if decode_radius is not None:  # the dense head's decode only: same weights, same candidates
         config["dense_decode_radius_m"] = decode_radius
+    if lidar_search is not None:  # the dense boxes' velocities measured from the LiDAR: the same boxes and candidates
+        config["dense_velocity_lidar_search_m"] = lidar_search
     agent = PIEAgent(config=config, checkpoint_path=checkpoint)
     agent.initialize()
     return agent
@@ -98,26 +103,30 @@ def _seeded_pass(agent, work: Path, split: str, tokens: List[str]):
     return collect_candidates(agent, loader, tokens, seed=0, keep=keep)
 
 
-def decode_tag(decode_radius: Optional[float]) -> str:
-    """The file-name suffix of perception made with another dense decode (``""``: the checkpoint's own)."""
-    return "" if decode_radius is None else f"_r{decode_radius:g}"
+def decode_tag(decode_radius: Optional[float], lidar_search: Optional[float] = None) -> str:
+    """The file-name suffix of perception made with another dense decode and / or LiDAR-measured velocities
+    (``""``: the checkpoint's own)."""
+    return ("" if decode_radius is None else f"_r{decode_radius:g}") + \
+        ("" if lidar_search is None else f"_lv{lidar_search:g}")
 
 
 def perception(work: Path, label: str, checkpoint: str, preset: str, scored: Dict[str, np.ndarray],
-               split: str = "test", decode_radius: Optional[float] = None) -> Dict:
+               split: str = "test", decode_radius: Optional[float] = None,
+               lidar_search: Optional[float] = None) -> Dict:
     """PIE's box / label / velocity predictions of every head it has, for the tokens of the ``split``'s scored set
     in order: read from ``<its folder>/perception<tag>.npz`` or made by one seeded pass that must reproduce
     ``scored['candidates']`` (else SystemExit); ``decode_radius``: the dense head decoded with that
-    ``PIEConfig.dense_decode_radius_m`` instead of the checkpoint's (:func:`decode_tag` names its file)."""
+    ``PIEConfig.dense_decode_radius_m`` instead of the checkpoint's, ``lidar_search``: with that
+    ``PIEConfig.dense_velocity_lidar_search_m`` (:func:`decode_tag` names its file)."""
     folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
-    path = folder / f"perception{decode_tag(decode_radius)}.npz"
+    path = folder / f"perception{decode_tag(decode_radius, lidar_search)}.npz"
     tokens = [str(t) for t in scored["tokens"]]
     if path.is_file():
         with np.load(path) as saved:
             if [str(t) for t in saved["tokens"]] == tokens:
                 return {key: saved[key] for key in saved.files if key != "tokens"}
         raise SystemExit(f"{path}: its tokens are not those of the scored {split} set (delete it to recompute)")
-    found = _seeded_pass(_agent(work, label, checkpoint, preset, decode_radius), work, split, tokens)
+    found = _seeded_pass(_agent(work, label, checkpoint, preset, decode_radius, lidar_search), work, split, tokens)
     if not np.allclose(found.candidates, scored["candidates"], atol=1e-4):
         raise SystemExit(f"{checkpoint}: the candidates of a seeded pass differ from the scored {split} set in "
                          f"{folder}: not the checkpoint (or inference) that folder was scored with")
@@ -284,7 +293,8 @@ def evaluate(args) -> Dict[str, Any]:
     checkpoint, sets = scored_sets(args)
     test, work = sets["test"], Path(args.work)
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
-    kept = perception(work, args.label, checkpoint, args.preset, test, decode_radius=args.dense_decode_radius)
+    kept = perception(work, args.label, checkpoint, args.preset, test, decode_radius=args.dense_decode_radius,
+                      lidar_search=args.lidar_velocity_search)
     prefix = HEADS[args.boxes]
     if f"{prefix}agent_states" not in kept:
         raise SystemExit(f"{checkpoint}: no {args.boxes} head's boxes (dense_agent_head=false?): use --boxes query")
@@ -293,7 +303,7 @@ def evaluate(args) -> Dict[str, Any]:
         learned = load_scorer(scorer_path).eval()(torch.as_tensor(test["features"][:n], dtype=torch.float32)).numpy()
     started = time.perf_counter()
     worlds, counts = stored_worlds(work, args.label, "metric_cache_v2", test, kept, prefix, args.threshold, n,
-                                   tag=decode_tag(args.dense_decode_radius))
+                                   tag=decode_tag(args.dense_decode_radius, args.lidar_velocity_search))
     seconds = round(time.perf_counter() - started, 1)
     tokens = [str(t) for t in test["tokens"][:n]]
     rows, scores, epdms = np.arange(n), test["scores"][:n], test["epdms"][:n]
@@ -324,7 +334,9 @@ def evaluate(args) -> Dict[str, Any]:
     return {"benchmark": "self_scoring", "machine": {"python": platform.python_version(),
                                                      "processor": platform.processor(), "torch_threads": args.threads},
             "work": str(args.work), "label": args.label, "checkpoint": checkpoint, "boxes": args.boxes,
-            "threshold": args.threshold, "dense_decode_radius_m": args.dense_decode_radius, "test_scenes": n, "lead_brake": BRAKE, "scoring_seconds": seconds,
+            "threshold": args.threshold, "dense_decode_radius_m": args.dense_decode_radius,
+            "dense_velocity_lidar_search_m": args.lidar_velocity_search, "test_scenes": n, "lead_brake": BRAKE,
+            "scoring_seconds": seconds,
             "perception": {"detected_per_scene": round(float(np.mean(counts["detected"])), 2),
                            "true_vehicles_per_scene": round(float(np.mean(counts["true_vehicles"])), 2),
                            "scenes_with_route_lead": int(leads.sum()),
@@ -343,10 +355,11 @@ def fits(args, work: Path, checkpoint: str, sets: Dict, test_worlds: Dict[str, n
     those scenes, so it sees them better than the test scenes: the fits may trust the columns too much)."""
     train = sets["train"]
     m = len(train["epdms"]) if not args.scenes else min(args.scenes, len(train["epdms"]))
-    kept = perception(work, args.label, checkpoint, args.preset, train, "train", args.dense_decode_radius)
+    kept = perception(work, args.label, checkpoint, args.preset, train, "train", args.dense_decode_radius,
+                      args.lidar_velocity_search)
     train_worlds, _ = stored_worlds(work, args.label + "_train", "metric_cache_scorer_train_v2", train, kept,
                                     HEADS[args.boxes], args.threshold, m, ("perceived",), "self-scoring (fit scenes)",
-                                    decode_tag(args.dense_decode_radius))
+                                    decode_tag(args.dense_decode_radius, args.lidar_velocity_search))
     return fits_with_worlds(train, sets["test"], train_worlds, test_worlds, n, args.fit_seeds)
 
 
@@ -364,6 +377,9 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--dense-decode-radius", type=float, default=None, metavar="M",
                         help="decode the dense head's boxes with this PIEConfig.dense_decode_radius_m (centre-distance "
                         "suppression, 0: the 3x3 max-pool) instead of the checkpoint's; no retraining")
+    parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
+                        help="give the dense boxes the velocities measured from the two LiDAR sweeps, searched within "
+                        "M m of the network's (PIEConfig.dense_velocity_lidar_search_m); no retraining")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "self_scoring.json"))
     args = parser.parse_args(argv)
     if not 0.0 < args.threshold < 1.0 or args.scenes < 0 or args.fit_seeds < 0:
@@ -371,6 +387,8 @@ def main(argv: List[str] = None) -> int:
                          f"{args.fit_seeds} >= 0")
     if args.dense_decode_radius is not None and not 0.0 <= args.dense_decode_radius < float("inf"):
         raise SystemExit(f"--dense-decode-radius {args.dense_decode_radius} must be a finite distance >= 0 (m)")
+    if args.lidar_velocity_search is not None and not 0.0 < args.lidar_velocity_search < float("inf"):
+        raise SystemExit(f"--lidar-velocity-search {args.lidar_velocity_search} must be a finite distance > 0 (m)")
     write_result(evaluate(args), args.out)
     return 0
 

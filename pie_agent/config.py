@@ -52,6 +52,10 @@ class PIEConfig:
     # > 0: decode its peaks by decoded-centre distance (m) instead of the 3x3 max-pool, which merges vehicles side by
     # side in neighbouring 2 m cells (bench/dense_decode_probe.py: +1.4-3.8 recall at 2-2.5 m); no weights change
     dense_decode_radius_m: float = 0.0
+    # at inference, replace its boxes' velocities by the shift along each heading that lays the current LiDAR
+    # returns onto the earlier frame's (pie_agent/lidar_box_velocity.py), searched within this many metres of the
+    # network's own displacement; 0 = the network's velocities. Needs the earlier frame (earlier_lidar_frames_back)
+    dense_velocity_lidar_search_m: float = 0.0
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
@@ -189,6 +193,13 @@ class PIEConfig:
         if isinstance(self.dense_decode_radius_m, bool) or not isinstance(self.dense_decode_radius_m, (int, float)) \
                 or not 0.0 <= self.dense_decode_radius_m < float("inf"):
             bad("dense_decode_radius_m", "must be a finite distance in metres >= 0 (0: the 3x3 max-pool)")
+        search = self.dense_velocity_lidar_search_m
+        if isinstance(search, bool) or not isinstance(search, (int, float)) or not 0.0 <= search < float("inf"):
+            bad("dense_velocity_lidar_search_m", "must be a finite distance in metres >= 0 (0: the network's velocity)")
+        if search and not (self.dense_agent_head and self.earlier_lidar_frames_back):
+            bad("dense_velocity_lidar_search_m", "measures the dense head's boxes against the earlier LiDAR frame: "
+                                                 "needs dense_agent_head and earlier_lidar_input (or "
+                                                 "motion_lidar_frames_back) > 0")
         if not 0 < self.train_max_timestep <= self.num_train_timesteps:
             bad("train_max_timestep", "must be in (0, num_train_timesteps]")
         if self.drivable_check and not self.diffusion_head:

@@ -32,6 +32,7 @@ CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched s
 CROP_ROWS_FRACTION = 28.0 / 1080.0
 CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
 PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.earlier_lidar_frames_back > 0
+HISTORY_INTERVAL_S = 0.5  # NAVSIM's history frames are 2 Hz: frames_back n is n / 2 s before the current one
 LIDAR_BANDS_KEY = "lidar_band_feature"  # with PIEConfig.lidar_height_bands
 LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
 LIDAR_HIST_MAX_PER_PIXEL = 5
@@ -169,5 +170,6 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
 
 
 __all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "lidar_band_histograms",
-           "previous_lidar_histogram", "to_current_frame", "PREVIOUS_LIDAR_KEY", "LIDAR_BANDS_KEY", "status_vector",
+           "previous_lidar_histogram", "to_current_frame", "PREVIOUS_LIDAR_KEY", "HISTORY_INTERVAL_S",
+           "LIDAR_BANDS_KEY", "status_vector",
            "CAMERA_ORDER"]

@@ -49,3 +49,28 @@ def test_bad_arguments_and_missing_files_are_named(tmp_path):
     np.savez(folder / "perception.npz", tokens=np.asarray(["b"]), dense_agent_states=np.zeros((1, 1, 5)))
     with pytest.raises(SystemExit, match="its tokens are not the first 1 of training_set.npz"):
         probe.main(["--work", str(tmp_path), "--out", str(tmp_path / "o.json")])
+
+
+def test_lidar_velocities_replace_only_the_velocities_of_the_same_boxes(tmp_path):
+    probe = bench_module("clearance_threshold_probe")
+    folder = tmp_path / "runs" / "candidates_t0"
+    folder.mkdir(parents=True)
+    tokens = np.asarray(["a", "b"])
+    boxes = dict(dense_agent_states=np.ones((2, 3, 5)), dense_agent_labels=np.zeros((2, 3)),
+                 dense_agent_velocities=np.zeros((2, 3, 2)))
+    np.savez(folder / "test_set.npz", tokens=tokens, features=np.zeros((2, 1, 3)), epdms=np.zeros((2, 1)),
+             candidates=np.zeros((2, 1, 8, 3)))
+    np.savez(folder / "perception.npz", tokens=tokens, **boxes)
+    with pytest.raises(SystemExit, match="perception_lv5.npz is missing.*--lidar-velocity-search 5"):
+        probe._scored(tmp_path, "t0", "test", "_lv5")
+    measured = np.full((2, 3, 2), 4.0)
+    np.savez(folder / "perception_lv5.npz", tokens=tokens, **dict(boxes, dense_agent_velocities=measured))
+    scored = probe._scored(tmp_path, "t0", "test", "_lv5")
+    np.testing.assert_array_equal(scored["dense_agent_velocities"], measured)
+    np.testing.assert_array_equal(scored["network_velocities"], boxes["dense_agent_velocities"])
+    np.savez(folder / "perception_lv5.npz", tokens=tokens,
+             **dict(boxes, dense_agent_labels=np.ones((2, 3)), dense_agent_velocities=measured))
+    with pytest.raises(SystemExit, match="only the velocities may differ"):
+        probe._scored(tmp_path, "t0", "test", "_lv5")
+    with pytest.raises(SystemExit, match="--lidar-velocity-search 0"):
+        probe.main(["--work", str(tmp_path), "--lidar-velocity-search", "0"])

@@ -270,6 +270,22 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     for bad in ("-1", "inf", "nan"):
         with pytest.raises(SystemExit, match="--dense-decode-radius"):
             bench.main(["--work", str(tmp_path), "--out", str(out), "--dense-decode-radius", bad])
+    # LiDAR-measured velocities: their own perception file and worlds, the same boxes
+    with pytest.MonkeyPatch.context() as patch:  # no such file and no checkpoint: a seeded pass would be needed
+        patch.setattr(bench, "_seeded_pass", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("seeded pass")))
+        patch.setattr(bench, "_agent", lambda *a, **k: None)
+        with pytest.raises(RuntimeError, match="seeded pass"):
+            bench.main(["--work", str(tmp_path), "--out", str(out), "--lidar-velocity-search", "5", "--threads", "1"])
+    np.savez(runs / "candidates_t0" / "perception_lv5.npz", tokens=np.asarray(tokens), **kept)
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--lidar-velocity-search", "5",
+                       "--threads", "1"]) == 0
+    measured = json.loads(out.read_text())
+    assert measured["dense_velocity_lidar_search_m"] == 5.0 and measured["dense_decode_radius_m"] is None
+    assert measured["picks"] == result["picks"]  # the same velocities as the checkpoint's own: the same picks
+    assert (runs / "candidates_t0" / "self_scoring" / "worlds_metric_cache_v2_dense_0.5_10_lv5.npz").is_file()
+    for bad in ("0", "-2", "inf"):
+        with pytest.raises(SystemExit, match="--lidar-velocity-search"):
+            bench.main(["--work", str(tmp_path), "--out", str(out), "--lidar-velocity-search", bad])
 
 
 def test_a_dense_decode_radius_reaches_the_agent_config(tmp_path, monkeypatch):
@@ -290,6 +306,10 @@ def test_a_dense_decode_radius_reaches_the_agent_config(tmp_path, monkeypatch):
     monkeypatch.setattr(agent_module, "stored_config", lambda path: {"preset": "small", "dense_agent_head": True})
     bench._agent(tmp_path, "t0", "x.ckpt", "small", 2.5)
     bench._agent(tmp_path, "t3", "x.ckpt", "small")
+    bench._agent(tmp_path, "t0", "x.ckpt", "small", lidar_search=5.0)
     assert built[0][0]["dense_decode_radius_m"] == 2.5 and built[0][0]["dense_agent_head"] is True
     assert "dense_decode_radius_m" not in built[1][0] and built[1][0]["inference_start_timestep"] == 3
+    assert "dense_velocity_lidar_search_m" not in built[0][0] and "dense_velocity_lidar_search_m" not in built[1][0]
+    assert built[2][0]["dense_velocity_lidar_search_m"] == 5.0 and "dense_decode_radius_m" not in built[2][0]
     assert bench.decode_tag(None) == "" and bench.decode_tag(2.5) == "_r2.5" and bench.decode_tag(0.0) == "_r0"
+    assert bench.decode_tag(None, 5.0) == "_lv5" and bench.decode_tag(2.5, 3.0) == "_r2.5_lv3"

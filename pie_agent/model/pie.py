@@ -15,7 +15,7 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
-from pie_agent.features import LIDAR_BANDS_KEY, PREVIOUS_LIDAR_KEY
+from pie_agent.features import HISTORY_INTERVAL_S, LIDAR_BANDS_KEY, PREVIOUS_LIDAR_KEY
 from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.dense_agent_head import DenseAgentHead
@@ -196,6 +196,8 @@ class PIEModel(nn.Module):
         pred["bev_semantic_map"] = self.bev_semantic_head(bev_feature)
         if self.dense_agent_head is not None:
             pred.update(float32(self.dense_agent_head, bev_feature))
+            if c.dense_velocity_lidar_search_m and not self.training:
+                self._measure_dense_velocities(pred, lidar, features or {})
         if self.velocity_head is not None:
             pred["agent_velocities"] = float32(self.velocity_head, agent_features)
         action_logits = None
@@ -226,6 +228,24 @@ class PIEModel(nn.Module):
         pred["moe_aux_loss"] = moe_aux_loss(self.decoder).float().to(status.device) if c.use_red \
             else status.new_zeros(())
         return pred
+
+    def _measure_dense_velocities(self, pred: Dict[str, torch.Tensor], lidar: torch.Tensor,
+                                  inputs: Dict[str, torch.Tensor]) -> None:
+        """Replace ``dense_agent_velocities`` by the LiDAR-measured ones (not in the paper,
+        :mod:`pie_agent.lidar_box_velocity`); the network's stay as ``dense_agent_velocities_network``."""
+        from pie_agent.lidar_box_velocity import lidar_box_velocities
+
+        earlier = inputs.get(PREVIOUS_LIDAR_KEY)
+        if earlier is None:
+            raise KeyError(f"PIEModel: dense_velocity_lidar_search_m > 0 measures against the earlier LiDAR frame and "
+                           f"the feature dict lacks {PREVIOUS_LIDAR_KEY!r}")
+        network = pred["dense_agent_velocities"]
+        with torch.no_grad():
+            c = self.config
+            measured = lidar_box_velocities(lidar, earlier, pred["dense_agent_states"].detach(), network.detach(),
+                                            c.bev_radius, HISTORY_INTERVAL_S * c.earlier_lidar_frames_back,
+                                            search_m=c.dense_velocity_lidar_search_m)
+        pred.update(dense_agent_velocities_network=network, dense_agent_velocities=measured.to(network.dtype))
 
     def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
                 inputs: Dict[str, torch.Tensor]) -> None:
