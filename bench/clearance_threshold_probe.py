@@ -72,9 +72,10 @@ def _scored(work: Path, label: str, split: str, tag: str = "") -> Dict[str, np.n
     name = "training_set.npz" if split == "train" else "test_set.npz"
     for path in (folder / name, folder / "perception.npz", folder / f"perception{tag}.npz"):
         if not path.is_file():
-            option = f" --lidar-velocity-search {tag[3:]}" if tag else ""
+            from bench.self_scoring import tag_options
+
             raise SystemExit(f"{path} is missing: run bench/learning.py --candidate-oracle and bench/self_scoring.py "
-                             f"--fit-seeds 1{option} on {work} first")
+                             f"--fit-seeds 1{tag_options(tag)} on {work} first")
     with np.load(folder / name) as saved, np.load(folder / "perception.npz") as seen:
         m = len(seen["tokens"])
         if [str(t) for t in seen["tokens"]] != [str(t) for t in saved["tokens"][:m]]:

@@ -65,7 +65,9 @@ def load_perception(work: Path, tag: str = ""):
     (``tag``: :func:`bench.self_scoring.decode_tag` of another dense decode)."""
     path = work / "runs" / "candidates_t0" / f"perception{tag}.npz"
     if not path.is_file():
-        hint = f" --dense-decode-radius {tag[2:]}" if tag else ""
+        from bench.self_scoring import tag_options
+
+        hint = tag_options(tag)
         raise SystemExit(f"{path} is missing: run bench/self_scoring.py{hint} on {work} first (it writes it)")
     with np.load(path) as saved:
         return [str(t) for t in saved["tokens"]], saved["dense_agent_states"], saved["dense_agent_labels"]

@@ -29,7 +29,9 @@ worlds are kept under ``.../self_scoring/`` (a rerun with the same scenes, candi
 ``--dense-decode-radius M`` decodes the dense head's boxes with ``PIEConfig.dense_decode_radius_m = M`` instead of
 the checkpoint's (no retraining; its perception and worlds files carry ``_rM``). ``--lidar-velocity-search M`` gives
 the dense boxes the velocities measured from the two LiDAR sweeps (``PIEConfig.dense_velocity_lidar_search_m = M``,
-:mod:`pie_agent.lidar_box_velocity`; files ``_lvM``): the same boxes, another velocity.
+:mod:`pie_agent.lidar_box_velocity`; files ``_lvM``): the same boxes, another velocity; ``--lidar-velocity-refine N``
+refines them on the frame N back (``dense_velocity_lidar_refine_frames_back``, files ``_lvM_fN``; test scenes only:
+the training scenes' feature cache lacks that frame).
 
 ``--fit-seeds N`` also refits the re-ranker with the perceived worlds' rows as columns
 (:data:`bench.self_scoring_analysis.VARIANTS`: all nine; NC and TTC only, the map-free part; the true map's DAC,
@@ -66,7 +68,7 @@ OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyo
 
 
 def _agent(work: Path, label: str, checkpoint: str, preset: str, decode_radius: Optional[float] = None,
-           lidar_search: Optional[float] = None):
+           lidar_search: Optional[float] = None, refine: int = 0):
     from pie_agent.agent import PIEAgent, stored_config
 
     config = stored_config(checkpoint) or {"preset": preset}
@@ -75,6 +77,8 @@ def _agent(work: Path, label: str, checkpoint: str, preset: str, decode_radius: 
         config["dense_decode_radius_m"] = decode_radius
     if lidar_search is not None:  # the dense boxes' velocities measured from the LiDAR: the same boxes and candidates
         config["dense_velocity_lidar_search_m"] = lidar_search
+    if refine:
+        config["dense_velocity_lidar_refine_frames_back"] = refine
     agent = PIEAgent(config=config, checkpoint_path=checkpoint)
     agent.initialize()
     return agent
@@ -103,30 +107,43 @@ def _seeded_pass(agent, work: Path, split: str, tokens: List[str]):
     return collect_candidates(agent, loader, tokens, seed=0, keep=keep)
 
 
-def decode_tag(decode_radius: Optional[float], lidar_search: Optional[float] = None) -> str:
+def decode_tag(decode_radius: Optional[float], lidar_search: Optional[float] = None, refine: int = 0) -> str:
     """The file-name suffix of perception made with another dense decode and / or LiDAR-measured velocities
     (``""``: the checkpoint's own)."""
     return ("" if decode_radius is None else f"_r{decode_radius:g}") + \
-        ("" if lidar_search is None else f"_lv{lidar_search:g}")
+        ("" if lidar_search is None else f"_lv{lidar_search:g}") + (f"_f{refine}" if refine else "")
+
+
+TAG_OPTIONS = {"r": "--dense-decode-radius", "lv": "--lidar-velocity-search", "f": "--lidar-velocity-refine"}
+
+
+def tag_options(tag: str) -> str:
+    """The command-line options that make the perception file of a :func:`decode_tag` (``"_r2.5_lv5"`` ->
+    ``" --dense-decode-radius 2.5 --lidar-velocity-search 5"``), for the hint of a missing-file error."""
+    import re
+
+    return "".join(f" {TAG_OPTIONS[key]} {value}" for key, value in re.findall(r"_(lv|r|f)([^_]+)", tag))
 
 
 def perception(work: Path, label: str, checkpoint: str, preset: str, scored: Dict[str, np.ndarray],
                split: str = "test", decode_radius: Optional[float] = None,
-               lidar_search: Optional[float] = None) -> Dict:
+               lidar_search: Optional[float] = None, refine: int = 0) -> Dict:
     """PIE's box / label / velocity predictions of every head it has, for the tokens of the ``split``'s scored set
     in order: read from ``<its folder>/perception<tag>.npz`` or made by one seeded pass that must reproduce
     ``scored['candidates']`` (else SystemExit); ``decode_radius``: the dense head decoded with that
     ``PIEConfig.dense_decode_radius_m`` instead of the checkpoint's, ``lidar_search``: with that
-    ``PIEConfig.dense_velocity_lidar_search_m`` (:func:`decode_tag` names its file)."""
+    ``PIEConfig.dense_velocity_lidar_search_m`` and ``refine`` its refinement frame (:func:`decode_tag` names its
+    file)."""
     folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
-    path = folder / f"perception{decode_tag(decode_radius, lidar_search)}.npz"
+    path = folder / f"perception{decode_tag(decode_radius, lidar_search, refine)}.npz"
     tokens = [str(t) for t in scored["tokens"]]
     if path.is_file():
         with np.load(path) as saved:
             if [str(t) for t in saved["tokens"]] == tokens:
                 return {key: saved[key] for key in saved.files if key != "tokens"}
         raise SystemExit(f"{path}: its tokens are not those of the scored {split} set (delete it to recompute)")
-    found = _seeded_pass(_agent(work, label, checkpoint, preset, decode_radius, lidar_search), work, split, tokens)
+    found = _seeded_pass(_agent(work, label, checkpoint, preset, decode_radius, lidar_search, refine), work, split,
+                         tokens)
     if not np.allclose(found.candidates, scored["candidates"], atol=1e-4):
         raise SystemExit(f"{checkpoint}: the candidates of a seeded pass differ from the scored {split} set in "
                          f"{folder}: not the checkpoint (or inference) that folder was scored with")
@@ -294,7 +311,7 @@ def evaluate(args) -> Dict[str, Any]:
     test, work = sets["test"], Path(args.work)
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
     kept = perception(work, args.label, checkpoint, args.preset, test, decode_radius=args.dense_decode_radius,
-                      lidar_search=args.lidar_velocity_search)
+                      lidar_search=args.lidar_velocity_search, refine=args.lidar_velocity_refine)
     prefix = HEADS[args.boxes]
     if f"{prefix}agent_states" not in kept:
         raise SystemExit(f"{checkpoint}: no {args.boxes} head's boxes (dense_agent_head=false?): use --boxes query")
@@ -303,7 +320,8 @@ def evaluate(args) -> Dict[str, Any]:
         learned = load_scorer(scorer_path).eval()(torch.as_tensor(test["features"][:n], dtype=torch.float32)).numpy()
     started = time.perf_counter()
     worlds, counts = stored_worlds(work, args.label, "metric_cache_v2", test, kept, prefix, args.threshold, n,
-                                   tag=decode_tag(args.dense_decode_radius, args.lidar_velocity_search))
+                                   tag=decode_tag(args.dense_decode_radius, args.lidar_velocity_search,
+                                                  args.lidar_velocity_refine))
     seconds = round(time.perf_counter() - started, 1)
     tokens = [str(t) for t in test["tokens"][:n]]
     rows, scores, epdms = np.arange(n), test["scores"][:n], test["epdms"][:n]
@@ -335,7 +353,8 @@ def evaluate(args) -> Dict[str, Any]:
                                                      "processor": platform.processor(), "torch_threads": args.threads},
             "work": str(args.work), "label": args.label, "checkpoint": checkpoint, "boxes": args.boxes,
             "threshold": args.threshold, "dense_decode_radius_m": args.dense_decode_radius,
-            "dense_velocity_lidar_search_m": args.lidar_velocity_search, "test_scenes": n, "lead_brake": BRAKE,
+            "dense_velocity_lidar_search_m": args.lidar_velocity_search,
+            "dense_velocity_lidar_refine_frames_back": args.lidar_velocity_refine, "test_scenes": n, "lead_brake": BRAKE,
             "scoring_seconds": seconds,
             "perception": {"detected_per_scene": round(float(np.mean(counts["detected"])), 2),
                            "true_vehicles_per_scene": round(float(np.mean(counts["true_vehicles"])), 2),
@@ -380,6 +399,9 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
                         help="give the dense boxes the velocities measured from the two LiDAR sweeps, searched within "
                         "M m of the network's (PIEConfig.dense_velocity_lidar_search_m); no retraining")
+    parser.add_argument("--lidar-velocity-refine", type=int, default=0, metavar="N",
+                        help="with --lidar-velocity-search: refine on the LiDAR N frames back "
+                        "(PIEConfig.dense_velocity_lidar_refine_frames_back); no --fit-seeds")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "self_scoring.json"))
     args = parser.parse_args(argv)
     if not 0.0 < args.threshold < 1.0 or args.scenes < 0 or args.fit_seeds < 0:
@@ -389,6 +411,10 @@ def main(argv: List[str] = None) -> int:
         raise SystemExit(f"--dense-decode-radius {args.dense_decode_radius} must be a finite distance >= 0 (m)")
     if args.lidar_velocity_search is not None and not 0.0 < args.lidar_velocity_search < float("inf"):
         raise SystemExit(f"--lidar-velocity-search {args.lidar_velocity_search} must be a finite distance > 0 (m)")
+    if args.lidar_velocity_refine and (args.lidar_velocity_search is None or args.lidar_velocity_refine < 0 or
+                                       args.fit_seeds):
+        raise SystemExit(f"--lidar-velocity-refine {args.lidar_velocity_refine} needs --lidar-velocity-search, must be "
+                         "> 0, and excludes --fit-seeds (the training scenes' feature cache lacks that frame)")
     write_result(evaluate(args), args.out)
     return 0
 

@@ -37,11 +37,12 @@ SCHEDULERS = ("none", "cosine", "warmup_cosine")
 CONFIG_CHECKPOINT_KEY = "pie_config"  # written into Lightning checkpoints by PIEConfigCheckpointCallback
 
 
-def pie_sensor_config(motion_lidar_frames_back: int = 0) -> SensorConfig:
+def pie_sensor_config(motion_lidar_frames_back: int = 0, *more_frames_back: int) -> SensorConfig:
     """Only the three front cameras and the merged LiDAR of the current frame (as the v2 Transfuser); with
-    ``motion_lidar_frames_back`` = n > 0 also the LiDAR n frames earlier (:mod:`pie_agent.lidar_motion`)."""
-    lidar = CURRENT_FRAME if not motion_lidar_frames_back else [CURRENT_FRAME[0] - motion_lidar_frames_back,
-                                                                *CURRENT_FRAME]
+    ``motion_lidar_frames_back`` = n > 0 also the LiDAR n frames earlier (:mod:`pie_agent.lidar_motion`), and that of
+    each of ``more_frames_back`` (> 0; the LiDAR velocity's refinement frame, :mod:`pie_agent.lidar_box_velocity`)."""
+    back = sorted({n for n in (motion_lidar_frames_back, *more_frames_back) if n})
+    lidar = [CURRENT_FRAME[0] - n for n in reversed(back)] + CURRENT_FRAME
     return SensorConfig(cam_f0=CURRENT_FRAME, cam_l0=CURRENT_FRAME, cam_l1=False, cam_l2=False,
                         cam_r0=CURRENT_FRAME, cam_r1=False, cam_r2=False, cam_b0=False, lidar_pc=lidar)
 
@@ -169,7 +170,8 @@ class PIEAgent(AbstractAgent):
         return self.__class__.__name__
 
     def get_sensor_config(self) -> SensorConfig:
-        return pie_sensor_config(self.config.earlier_lidar_frames_back)
+        return pie_sensor_config(self.config.earlier_lidar_frames_back,
+                                 self.config.dense_velocity_lidar_refine_frames_back)
 
     def initialize(self) -> None:
         """Load ``checkpoint_path`` (Lightning ``agent.``-prefixed, or a plain agent/model state dict) onto

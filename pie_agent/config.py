@@ -56,6 +56,9 @@ class PIEConfig:
     # returns onto the earlier frame's (pie_agent/lidar_box_velocity.py), searched within this many metres of the
     # network's own displacement; 0 = the network's velocities. Needs the earlier frame (earlier_lidar_frames_back)
     dense_velocity_lidar_search_m: float = 0.0
+    # > 0 (and < earlier_lidar_frames_back): refine that velocity on the LiDAR of this many frames back, within
+    # REFINE_SEARCH_M of it - the shorter interval halves the lag of a braking vehicle's mean speed (new feature key)
+    dense_velocity_lidar_refine_frames_back: int = 0
     # NHWC convolutions: what oneDNN's bf16 kernels (CPU autocast, AMX) and tensor cores want; with
     # precision=bf16-mixed a PIE small step on 2 CPU cores takes ~0.8 s instead of 1.1 s. Weights keep their
     # state-dict layout (keys and shapes are unchanged), so checkpoints load either way.
@@ -200,6 +203,13 @@ class PIEConfig:
             bad("dense_velocity_lidar_search_m", "measures the dense head's boxes against the earlier LiDAR frame: "
                                                  "needs dense_agent_head and earlier_lidar_input (or "
                                                  "motion_lidar_frames_back) > 0")
+        refine = self.dense_velocity_lidar_refine_frames_back
+        if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+            bad("dense_velocity_lidar_refine_frames_back", "must be an integer >= 0 (0: no refinement)")
+        if refine and not (search and refine < self.earlier_lidar_frames_back):
+            bad("dense_velocity_lidar_refine_frames_back", "refines the LiDAR velocity on a later frame: needs "
+                                                           "dense_velocity_lidar_search_m > 0 and a frame nearer than "
+                                                           f"the earlier one ({self.earlier_lidar_frames_back} back)")
         if not 0 < self.train_max_timestep <= self.num_train_timesteps:
             bad("train_max_timestep", "must be in (0, num_train_timesteps]")
         if self.drivable_check and not self.diffusion_head:

@@ -32,6 +32,7 @@ CAMERA_ORDER = ("cam_l0", "cam_f0", "cam_r0")  # left to right in the stitched s
 CROP_ROWS_FRACTION = 28.0 / 1080.0
 CROP_SIDE_COLUMNS_FRACTION = 416.0 / 1920.0
 PREVIOUS_LIDAR_KEY = "previous_lidar_feature"  # with PIEConfig.earlier_lidar_frames_back > 0
+VELOCITY_LIDAR_KEY = "velocity_lidar_feature"  # with PIEConfig.dense_velocity_lidar_refine_frames_back > 0
 HISTORY_INTERVAL_S = 0.5  # NAVSIM's history frames are 2 Hz: frames_back n is n / 2 s before the current one
 LIDAR_BANDS_KEY = "lidar_band_feature"  # with PIEConfig.lidar_height_bands
 LIDAR_MIN_HEIGHT, LIDAR_MAX_HEIGHT = 0.2, 100.0  # metres: ground split height, maximum height
@@ -140,7 +141,8 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         name = f"pie_feature_cam{c.camera_height}x{c.camera_width}_lidar{c.lidar_resolution}r{c.bev_radius:g}"
         return name + (f"_ground{c.ground_height:g}" if c.ground_projection else "") + \
             (f"_motion{c.earlier_lidar_frames_back}" if c.earlier_lidar_frames_back else "") + \
-            ("_bands" + "-".join(f"{edge:g}" for edge in c.lidar_height_bands) if c.lidar_height_bands else "")
+            ("_bands" + "-".join(f"{edge:g}" for edge in c.lidar_height_bands) if c.lidar_height_bands else "") + \
+            (f"_vel{c.dense_velocity_lidar_refine_frames_back}" if c.dense_velocity_lidar_refine_frames_back else "")
 
     def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
         c = self._config
@@ -166,10 +168,12 @@ class PIEFeatureBuilder(AbstractFeatureBuilder):
         if c.earlier_lidar_frames_back:
             features[PREVIOUS_LIDAR_KEY] = torch.from_numpy(previous_lidar_histogram(
                 agent_input, c.earlier_lidar_frames_back, c.lidar_resolution, c.bev_radius))
+        if c.dense_velocity_lidar_refine_frames_back:
+            features[VELOCITY_LIDAR_KEY] = torch.from_numpy(previous_lidar_histogram(
+                agent_input, c.dense_velocity_lidar_refine_frames_back, c.lidar_resolution, c.bev_radius))
         return features
 
 
 __all__ = ["PIEFeatureBuilder", "stitch_cameras", "crop_transfuser", "lidar_bev_histogram", "lidar_band_histograms",
-           "previous_lidar_histogram", "to_current_frame", "PREVIOUS_LIDAR_KEY", "HISTORY_INTERVAL_S",
-           "LIDAR_BANDS_KEY", "status_vector",
-           "CAMERA_ORDER"]
+           "previous_lidar_histogram", "to_current_frame", "PREVIOUS_LIDAR_KEY", "VELOCITY_LIDAR_KEY",
+           "HISTORY_INTERVAL_S", "LIDAR_BANDS_KEY", "status_vector", "CAMERA_ORDER"]

@@ -17,8 +17,12 @@ parabola through its neighbours, and returns ``s / interval * h``. A box with to
 meet an earlier one anywhere in the window, keeps the network's velocity.
 
 What it cannot see: motion across the heading (the search is 1-D), and acceleration - the shift is the mean over
-the interval, so a lead braking at 3 m/s^2 over 1 s reads ~1.5 m/s fast. A vehicle's long side slid along itself
-matches at many shifts; its front or rear face makes the peak.
+the interval, so a lead braking at 3 m/s^2 over 1 s reads ~1.5 m/s fast. With
+``PIEConfig.dense_velocity_lidar_refine_frames_back`` (e.g. 1, the frame 0.5 s back, beside the 1 s one) the model
+measures a second time over the shorter interval, searched within ``REFINE_SEARCH_M`` of the first: half the lag
+(bench/velocity_error.py: matched vehicles 1.27 -> 1.10 m/s, route leads 1.31 -> 1.00 at threshold 0.3, session 28).
+Solving both shifts for a constant acceleration instead amplifies their noise (1.35 m/s).
+A vehicle's long side slid along itself matches at many shifts; its front or rear face makes the peak.
 
 Grid convention of the histograms: (B, 1, R, R), rows = x bins, columns = y bins, both over [-radius, radius).
 """
@@ -36,6 +40,7 @@ MARGIN_M = 0.5  # metres around the box: a predicted box is off by about that
 SAMPLES = (32, 16)  # box-aligned sample grid (along, across): <= 0.45 m along a 14 m bus
 BLUR_CELLS = 1.0  # sigma of the Gaussian on the earlier histogram, so a sub-cell shift still overlaps
 MIN_RETURNS = 1.0  # cells' worth of current returns inside the box below which the network's velocity is kept
+REFINE_SEARCH_M = 2.0  # metres each side of the first measurement's displacement over the shorter refine interval
 
 
 def blur(histogram: Tensor, sigma_cells: float = BLUR_CELLS) -> Tensor:
@@ -118,4 +123,4 @@ def lidar_box_velocities(current: Tensor, earlier: Tensor, states: Tensor, veloc
     return torch.where(usable[..., None], measured, velocities)
 
 
-__all__ = ["lidar_box_velocities", "box_sample_grid", "blur"]
+__all__ = ["lidar_box_velocities", "box_sample_grid", "blur", "REFINE_SEARCH_M"]

@@ -114,3 +114,51 @@ def test_model_measures_at_inference_and_trains_on_the_network_velocity():
     assert not torch.allclose(pred["dense_agent_velocities"], pred["dense_agent_velocities_network"])
     model.train()
     assert "dense_agent_velocities_network" not in model(features)  # the loss reads the regression, unchanged
+
+
+def test_the_refinement_frame_reaches_the_sensor_config_features_and_model():
+    from pie_agent.agent import PIEAgent, pie_sensor_config
+    from pie_agent.features import PREVIOUS_LIDAR_KEY, VELOCITY_LIDAR_KEY, PIEFeatureBuilder
+    from pie_agent.lidar_box_velocity import REFINE_SEARCH_M
+    from pie_agent.model.pie import PIEModel
+
+    assert pie_sensor_config(2, 1).lidar_pc == [1, 2, 3] and pie_sensor_config(2, 0).lidar_pc == [1, 3]
+    config = PIEConfig.tiny(dense_agent_head=True, earlier_lidar_input=2, dense_velocity_lidar_search_m=5.0,
+                            dense_velocity_lidar_refine_frames_back=1)
+    assert PIEAgent(config=config).get_sensor_config().lidar_pc == [1, 2, 3]
+    assert PIEFeatureBuilder(config).get_unique_name().endswith("_vel1")
+    torch.manual_seed(0)
+    model = PIEModel(config).eval()
+    r = config.lidar_resolution
+    lidar = (torch.rand(1, 1, r, r) > 0.9).float()
+    features = {"camera_feature": torch.rand(1, 3, config.camera_height, config.camera_width),
+                "lidar_feature": lidar, "status_feature": torch.rand(1, 8), PREVIOUS_LIDAR_KEY: lidar.roll(2, dims=2)}
+    with pytest.raises(KeyError, match=VELOCITY_LIDAR_KEY):
+        model(features)
+    features[VELOCITY_LIDAR_KEY] = lidar.roll(1, dims=2)
+    with torch.no_grad():
+        pred = model(features)
+    first = lidar_box_velocities(lidar, features[PREVIOUS_LIDAR_KEY], pred["dense_agent_states"],
+                                 pred["dense_agent_velocities_network"], config.bev_radius, 1.0, search_m=5.0)
+    refined = lidar_box_velocities(lidar, features[VELOCITY_LIDAR_KEY], pred["dense_agent_states"], first,
+                                   config.bev_radius, 0.5, search_m=REFINE_SEARCH_M)
+    assert torch.allclose(pred["dense_agent_velocities"], refined)
+    for bad in (dict(dense_velocity_lidar_refine_frames_back=1),  # no first measurement to refine
+                dict(dense_velocity_lidar_search_m=5.0, dense_velocity_lidar_refine_frames_back=2),  # not nearer
+                dict(dense_velocity_lidar_search_m=5.0, dense_velocity_lidar_refine_frames_back=-1)):
+        with pytest.raises(ValueError, match="dense_velocity_lidar_refine_frames_back"):
+            PIEConfig.tiny(dense_agent_head=True, earlier_lidar_input=2, **bad)
+
+
+def test_a_braking_vehicle_reads_nearer_its_speed_on_the_nearer_frame():
+    """Braking at 4 m/s^2 down to 4 m/s now (8 m/s 1 s ago): the 1 s mean reads 6 m/s, the last 0.5 s 5."""
+    from pie_agent.lidar_box_velocity import REFINE_SEARCH_M
+
+    now, speed, decel = np.array([5.0, 0.0]), 4.0, 4.0
+    back = lambda t: now - np.array([speed * t + 0.5 * decel * t * t, 0.0])  # noqa: E731 position t s ago
+    current = _histogram(_faces(*now, 0.0))
+    one = lidar_box_velocities(current, _histogram(_faces(*back(1.0), 0.0)), _box(*now, 0.0),
+                               torch.tensor([[[4.0, 0.0]]]), RADIUS, 1.0)
+    half = lidar_box_velocities(current, _histogram(_faces(*back(0.5), 0.0)), _box(*now, 0.0), one, RADIUS, 0.5,
+                                search_m=REFINE_SEARCH_M)
+    assert abs(float(one[0, 0, 0]) - 6.0) < 0.3 and abs(float(half[0, 0, 0]) - 5.0) < 0.3

@@ -283,6 +283,15 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
     assert measured["dense_velocity_lidar_search_m"] == 5.0 and measured["dense_decode_radius_m"] is None
     assert measured["picks"] == result["picks"]  # the same velocities as the checkpoint's own: the same picks
     assert (runs / "candidates_t0" / "self_scoring" / "worlds_metric_cache_v2_dense_0.5_10_lv5.npz").is_file()
+    # bench/velocity_error.py: the exact velocity against one 2 m/s off, for the one matched lead per scene
+    np.savez(runs / "candidates_t0" / "perception_lv5.npz", tokens=np.asarray(tokens),
+             **{**kept, "dense_agent_velocities": kept["dense_agent_velocities"] + np.array([2.0, 0.0])})
+    errors = bench_module("velocity_error")
+    assert errors.main(["--work", str(tmp_path), "--lidar-velocity-search", "5", "--out", str(tmp_path / "v.json")]) == 0
+    groups = json.loads((tmp_path / "v.json").read_text())["groups"]
+    assert groups["all"]["vehicles"] == n and groups["route_leads"]["vehicles"] == n
+    assert groups["all"]["network"]["mean_error"] == pytest.approx(0.0, abs=1e-3)
+    assert groups["all"]["lidar"]["mean_error"] == pytest.approx(2.0, abs=1e-3)
     for bad in ("0", "-2", "inf"):
         with pytest.raises(SystemExit, match="--lidar-velocity-search"):
             bench.main(["--work", str(tmp_path), "--out", str(out), "--lidar-velocity-search", bad])

@@ -15,7 +15,7 @@ from torch import nn
 from pie_agent.config import PIEConfig
 from pie_agent.model.ami import ActionMotionInteraction
 from pie_agent.model.anchors import AnchorBank, command_to_action, load_anchor_sets
-from pie_agent.features import HISTORY_INTERVAL_S, LIDAR_BANDS_KEY, PREVIOUS_LIDAR_KEY
+from pie_agent.features import HISTORY_INTERVAL_S, LIDAR_BANDS_KEY, PREVIOUS_LIDAR_KEY, VELOCITY_LIDAR_KEY
 from pie_agent.ground_projection import GROUND_CHANNELS, GROUND_KEY
 from pie_agent.model.backbone import TransfuserBackbone
 from pie_agent.model.dense_agent_head import DenseAgentHead
@@ -233,18 +233,24 @@ class PIEModel(nn.Module):
                                   inputs: Dict[str, torch.Tensor]) -> None:
         """Replace ``dense_agent_velocities`` by the LiDAR-measured ones (not in the paper,
         :mod:`pie_agent.lidar_box_velocity`); the network's stay as ``dense_agent_velocities_network``."""
-        from pie_agent.lidar_box_velocity import lidar_box_velocities
+        from pie_agent.lidar_box_velocity import REFINE_SEARCH_M, lidar_box_velocities
 
-        earlier = inputs.get(PREVIOUS_LIDAR_KEY)
-        if earlier is None:
-            raise KeyError(f"PIEModel: dense_velocity_lidar_search_m > 0 measures against the earlier LiDAR frame and "
-                           f"the feature dict lacks {PREVIOUS_LIDAR_KEY!r}")
+        c = self.config
+        keys = (PREVIOUS_LIDAR_KEY,) + ((VELOCITY_LIDAR_KEY,) if c.dense_velocity_lidar_refine_frames_back else ())
+        for key in keys:
+            if key not in inputs:
+                raise KeyError(f"PIEModel: dense_velocity_lidar_search_m > 0 measures against earlier LiDAR frames and "
+                               f"the feature dict lacks {key!r} (a cache written without it? rebuild it)")
         network = pred["dense_agent_velocities"]
+        states = pred["dense_agent_states"].detach()
         with torch.no_grad():
-            c = self.config
-            measured = lidar_box_velocities(lidar, earlier, pred["dense_agent_states"].detach(), network.detach(),
-                                            c.bev_radius, HISTORY_INTERVAL_S * c.earlier_lidar_frames_back,
+            measured = lidar_box_velocities(lidar, inputs[PREVIOUS_LIDAR_KEY], states, network.detach(), c.bev_radius,
+                                            HISTORY_INTERVAL_S * c.earlier_lidar_frames_back,
                                             search_m=c.dense_velocity_lidar_search_m)
+            if c.dense_velocity_lidar_refine_frames_back:  # the nearer frame: less lag, searched near the first
+                measured = lidar_box_velocities(lidar, inputs[VELOCITY_LIDAR_KEY], states, measured, c.bev_radius,
+                                                HISTORY_INTERVAL_S * c.dense_velocity_lidar_refine_frames_back,
+                                                search_m=REFINE_SEARCH_M)
         pred.update(dense_agent_velocities_network=network, dense_agent_velocities=measured.to(network.dtype))
 
     def _rerank(self, pred: Dict[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
