@@ -85,13 +85,10 @@ def _scored(work: Path, label: str, split: str, tag: str = "") -> Dict[str, np.n
         out = {key: saved[key][:m] for key in ("features", "epdms", "candidates", "tokens")}
         out.update({key: seen[key] for key in DENSE_KEYS})
     if tag:
-        with np.load(folder / f"perception{tag}.npz") as other:
-            if [str(t) for t in other["tokens"]] != [str(t) for t in out["tokens"]] or \
-                    any(not np.array_equal(other[key], out[key]) for key in DENSE_KEYS[:2]):
-                raise SystemExit(f"{folder / f'perception{tag}.npz'}: not the boxes of perception.npz (other tokens, "
-                                 "boxes or logits): only the velocities may differ")
-            out["network_velocities"], out["dense_agent_velocities"] = out["dense_agent_velocities"], \
-                other["dense_agent_velocities"]
+        from bench.self_scoring import same_box_velocities
+
+        out["network_velocities"] = out["dense_agent_velocities"]
+        out["dense_agent_velocities"] = same_box_velocities(folder / f"perception{tag}.npz", out)
     return out
 
 

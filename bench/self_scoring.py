@@ -125,6 +125,17 @@ def tag_options(tag: str) -> str:
     return "".join(f" {TAG_OPTIONS[key]} {value}" for key, value in re.findall(r"_(lv|r|f)([^_]+)", tag))
 
 
+def same_box_velocities(path: Path, base: Dict[str, np.ndarray]) -> np.ndarray:
+    """The ``dense_agent_velocities`` of the perception file ``path``, another velocity source for ``base``'s boxes:
+    its tokens, dense boxes and logits must be ``base``'s (else SystemExit naming the file)."""
+    with np.load(path) as other:
+        if [str(t) for t in other["tokens"]] != [str(t) for t in base["tokens"]] or any(
+                not np.array_equal(other[key], base[key]) for key in ("dense_agent_states", "dense_agent_labels")):
+            raise SystemExit(f"{path}: not the boxes of the others (other tokens, boxes or logits): only the "
+                             "velocities may differ")
+        return other["dense_agent_velocities"]
+
+
 def perception(work: Path, label: str, checkpoint: str, preset: str, scored: Dict[str, np.ndarray],
                split: str = "test", decode_radius: Optional[float] = None,
                lidar_search: Optional[float] = None, refine: int = 0) -> Dict:

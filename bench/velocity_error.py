@@ -36,26 +36,20 @@ def matched_rows(work: Path, threshold: float, tags: Dict[str, str]) -> Dict[str
     (V,), ``lead`` (V,) bool and, per source in ``tags`` (name -> perception file tag), its (V, 2) velocities."""
     from bench.forecast_worlds import route_leads
     from bench.reranker_ceilings import metric_cache_paths
-    from bench.self_scoring import tag_options, vehicle_agents, vehicles_in_ego_frame
+    from bench.self_scoring import detections, same_box_velocities, tag_options, vehicle_agents, vehicles_in_ego_frame
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.diagnostics import match_agents
 
     folder = work / "runs" / "candidates_t0"
-    kept = {}
-    for name, tag in tags.items():
-        path = folder / f"perception{tag}.npz"
-        if not path.is_file():
-            raise SystemExit(f"{path} is missing: run bench/self_scoring.py --work {work}{tag_options(tag)} first")
-        with np.load(path) as saved:
-            kept[name] = {key: saved[key] for key in saved.files}
-    first = kept[next(iter(tags))]
+    for tag in tags.values():
+        if not (folder / f"perception{tag}.npz").is_file():
+            raise SystemExit(f"{folder / f'perception{tag}.npz'} is missing: run bench/self_scoring.py --work {work}"
+                             f"{tag_options(tag)} first")
+    with np.load(folder / f"perception{next(iter(tags.values()))}.npz") as saved:
+        first = {key: saved[key] for key in saved.files}
     if "dense_agent_states" not in first:
         raise SystemExit(f"{folder / 'perception.npz'}: no dense head boxes (dense_agent_head=false?)")
-    for name, other in kept.items():
-        if [str(t) for t in other["tokens"]] != [str(t) for t in first["tokens"]] or any(
-                not np.array_equal(other[key], first[key]) for key in ("dense_agent_states", "dense_agent_labels")):
-            raise SystemExit(f"{folder / f'perception{tags[name]}.npz'}: not the boxes of the others (only the "
-                             "velocities may differ)")
+    velocities = {name: same_box_velocities(folder / f"perception{tag}.npz", first) for name, tag in tags.items()}
     tokens = [str(t) for t in first["tokens"]]
     paths = metric_cache_paths(work, tokens, ("metric_cache_v2",))
     rows: Dict[str, List] = {key: [] for key in ("true", "speed", "distance", "lead", *tags)}
@@ -63,8 +57,7 @@ def matched_rows(work: Path, threshold: float, tags: Dict[str, str]) -> Dict[str
         cache = load_metric_cache(paths[token])
         truth, velocity = vehicles_in_ego_frame(cache)
         leads = route_leads(cache)[cache.object_present[0] & vehicle_agents(cache)]
-        keep = 1.0 / (1.0 + np.exp(-first["dense_agent_labels"][i])) >= threshold
-        boxes = first["dense_agent_states"][i][keep]
+        boxes, _ = detections(first, i, "dense_", threshold)
         if not len(boxes) or not len(truth):
             continue
         found, matched = match_agents(boxes[:, :2], np.ones(len(boxes)), truth[:, :2], np.ones(len(truth), bool))
@@ -73,7 +66,8 @@ def matched_rows(work: Path, threshold: float, tags: Dict[str, str]) -> Dict[str
         rows["distance"].append(np.linalg.norm(truth[matched, :2], axis=1))
         rows["lead"].append(leads[matched])
         for name in tags:
-            rows[name].append(kept[name]["dense_agent_velocities"][i][keep][found])
+            rows[name].append(detections(dict(first, dense_agent_velocities=velocities[name]), i, "dense_",
+                                         threshold)[1][found])
     if not rows["true"]:
         raise SystemExit(f"{work}: no box matched a vehicle at threshold {threshold:g}")
     return {key: np.concatenate(value) for key, value in rows.items()}

@@ -71,8 +71,7 @@ def box_sample_grid(states: Tensor, margin_m: float = MARGIN_M, samples=SAMPLES)
     half_l = states[..., 3].clamp(min=0.1) / 2 + margin_m
     half_w = states[..., 4].clamp(min=0.1) / 2 + margin_m
     unit = lambda k: (torch.arange(k, dtype=states.dtype, device=states.device) + 0.5) / k * 2 - 1  # noqa: E731
-    u = (unit(along_n)[:, None] * torch.ones(across_n, dtype=states.dtype, device=states.device)).flatten()
-    v = (torch.ones(along_n, dtype=states.dtype, device=states.device)[:, None] * unit(across_n)).flatten()
+    u, v = (axis.flatten() for axis in torch.meshgrid(unit(along_n), unit(across_n), indexing="ij"))  # in [-1, 1]
     forward = torch.stack([heading.cos(), heading.sin()], dim=-1)
     du, dv = u * half_l[..., None], v * half_w[..., None]  # (B, N, P)
     x = centre[..., :1] + du * forward[..., :1] - dv * forward[..., 1:]
