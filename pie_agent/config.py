@@ -121,6 +121,11 @@ class PIEConfig:
     candidate_scorer_path: Optional[str] = None  # pie_agent.candidate_scorer file: re-pick by a learned score
     # with a comfort scorer: pick first among the candidates that pass history comfort (exact, from the ego history)
     candidate_scorer_hc_gate: bool = False  # pie_agent.candidate_comfort.gate_on_comfort
+    # pick first among the candidates that do not hit the dense head's boxes (at their velocity, or with the leads on
+    # the head's pick braking at collision_veto_lead_brake m/s^2; 0: no braking) by NAVSIM's at-fault rules, no map
+    collision_veto: bool = False  # pie_agent.collision_veto; gates the re-ranker's pick, else the head's
+    collision_veto_threshold: float = 0.5  # sigmoid(logit) of a dense box the veto believes in
+    collision_veto_lead_brake: float = 3.0
     # > 0: also read the LiDAR of the frame this many steps (0.5 s) back, for the re-ranker's motion features
     motion_lidar_frames_back: int = 0  # pie_agent.lidar_motion; 0 = the current frame only (the paper's input)
     # > 0: the network's LiDAR branch also reads the histogram of the frame this many steps back, as one more input
@@ -221,6 +226,14 @@ class PIEConfig:
                 bad("candidate_scorer_path", "needs the diffusion head's candidates and excludes drivable_check")
         if self.candidate_scorer_hc_gate and self.candidate_scorer_path is None:
             bad("candidate_scorer_hc_gate", "gates the learned re-ranker's pick: set candidate_scorer_path too")
+        if self.collision_veto and not (self.dense_agent_head and self.diffusion_head and not self.drivable_check):
+            bad("collision_veto", "reads the dense head's boxes and gates the diffusion head's candidates: needs "
+                                  "dense_agent_head and diffusion_head, and excludes drivable_check")
+        if not 0.0 < self.collision_veto_threshold < 1.0:
+            bad("collision_veto_threshold", "must be a probability in (0, 1)")
+        brake = self.collision_veto_lead_brake
+        if isinstance(brake, bool) or not isinstance(brake, (int, float)) or not 0.0 <= brake < float("inf"):
+            bad("collision_veto_lead_brake", "must be a finite deceleration in m/s^2 >= 0 (0: no braking hypothesis)")
         for name in ("motion_lidar_frames_back", "earlier_lidar_input"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 3:

@@ -220,6 +220,8 @@ class PIEModel(nn.Module):
                 self._check_drivable(pred)
             if self._candidate_scorer is not None and not self.training:
                 self._rerank(pred, status, lidar, features or {})
+            elif c.collision_veto and not self.training:
+                self._repick(pred, self._veto(pred, features or {}, pred["trajectory_scores"]).argmax(dim=-1))
             pred["anchors"] = anchors
             pred["anchor_set"] = action_index
         else:
@@ -277,7 +279,29 @@ class PIEModel(nn.Module):
             from pie_agent.candidate_comfort import gate_on_comfort
 
             scores = gate_on_comfort(scores, features)
-        mode = scores.argmax(dim=-1)
+        if self.config.collision_veto:  # after the comfort gate: a collision costs more than discomfort
+            scores = self._veto(pred, inputs, scores)
+        self._repick(pred, scores.argmax(dim=-1))
+
+    def _veto(self, pred: Dict[str, torch.Tensor], inputs: Dict[str, torch.Tensor],
+              scores: torch.Tensor) -> torch.Tensor:
+        """``scores`` (B, K) with the candidates that collide with the dense boxes ranked last (not in the paper,
+        :mod:`pie_agent.collision_veto`); the (B, K) verdicts stay as ``trajectory_vetoed``."""
+        from pie_agent.candidate_comfort import EGO_HISTORY_KEY
+        from pie_agent.collision_veto import colliding_batch, veto_scores
+
+        if EGO_HISTORY_KEY not in inputs:
+            raise KeyError(f"PIEModel: collision_veto drives the candidates from the ego status and the feature dict "
+                           f"lacks {EGO_HISTORY_KEY!r} (a feature cache written before it: rebuild the cache)")
+        vetoed = colliding_batch(pred, inputs[EGO_HISTORY_KEY], self.config.collision_veto_threshold,
+                                 self.config.collision_veto_lead_brake)
+        pred["trajectory_vetoed"] = vetoed
+        return veto_scores(scores, vetoed)
+
+    @staticmethod
+    def _repick(pred: Dict[str, torch.Tensor], mode: torch.Tensor) -> None:
+        """``trajectory`` / ``trajectory_mode`` set to the (B,) candidate indices ``mode``; the head's own pick
+        stays as ``trajectory_mode_unchecked``."""
         rows = torch.arange(len(mode), device=mode.device)
         pred.update(trajectory_mode_unchecked=pred["trajectory_mode"], trajectory_mode=mode,
                     trajectory=pred["trajectory_candidates"][rows, mode])
@@ -288,9 +312,8 @@ class PIEModel(nn.Module):
         off = off_drivable_counts(pred["trajectory_candidates"], pred["bev_semantic_map"], self.config.bev_radius,
                                   self.config.drivable_check_threshold)
         mode = select_on_drivable(pred["trajectory_scores"], off)
-        rows = torch.arange(len(mode), device=mode.device)
-        pred.update(trajectory_mode_unchecked=pred["trajectory_mode"], trajectory_off_drivable=off,
-                    trajectory_mode=mode, trajectory=pred["trajectory_candidates"][rows, mode])
+        pred["trajectory_off_drivable"] = off
+        self._repick(pred, mode)
 
 
 __all__ = ["PIEModel", "FEATURE_KEYS"]
