@@ -53,10 +53,15 @@ def _draw_trajectories(ax, predictions: Dict[str, Any], ground_truth: Optional[n
     if candidates is not None:
         order = np.argsort(scores) if scores is not None else range(len(candidates))
         weights = 1.0 / (1.0 + np.exp(-np.asarray(scores))) if scores is not None else np.ones(len(candidates))
+        vetoed = np.asarray(predictions.get("trajectory_vetoed", np.zeros(len(candidates)))) > 0.5
         for k in order:
             line = to_plot(candidates[k][:, :2])
             ax.plot(line[:, 0], line[:, 1], "-", color=(0.2, 0.4, 0.9), alpha=0.15 + 0.75 * float(weights[k]),
                     lw=0.8, zorder=11, label="candidates (alpha = score)" if k == order[-1] else None)
+        for n, k in enumerate(np.flatnonzero(vetoed)):  # PIEConfig.collision_veto: these hit PIE's own boxes
+            line = to_plot(candidates[k][:, :2])
+            ax.plot(line[:, 0], line[:, 1], "--", color="#d62728", alpha=0.8, lw=0.9, zorder=11,
+                    label="vetoed: collides with PIE's boxes" if n == 0 else None)
     if ground_truth is not None:
         gt = to_plot(np.asarray(ground_truth)[:, :2])
         ax.plot(gt[:, 0], gt[:, 1], "o-", color="#2ca02c", ms=3, lw=1.8, zorder=12, label="ground truth")

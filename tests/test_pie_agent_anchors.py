@@ -98,3 +98,32 @@ def test_visualize_cli_writes_png_per_token(tmp_path, capsys, monkeypatch):
         assert handle.read(8) == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="not scenes"):
         visualize.main(args[:-4] + ["--token", "ffffffffffffffff", "--out-dir", str(tmp_path)])
+
+
+def test_visualize_cli_draws_the_collision_veto(tmp_path, capsys, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pie_agent.plotting import _draw_trajectories
+
+    candidates = np.stack([np.stack([np.arange(1, 9) * 2.0, np.full(8, y), np.zeros(8)], axis=1) for y in (0, 2, 4)])
+    fig, ax = plt.subplots()
+    _draw_trajectories(ax, {"trajectory_candidates": candidates, "trajectory_scores": np.zeros(3),
+                            "trajectory_vetoed": np.array([1.0, 0.0, 1.0])}, None)
+    dashed = [line for line in ax.get_lines() if line.get_linestyle() == "--"]
+    assert len(dashed) == 2 and dashed[0].get_label().startswith("vetoed")
+    plt.close(fig)
+    world = synthetic_world()
+    monkeypatch.setenv("NUPLAN_MAPS_ROOT", str(world / "maps"))
+    args = ["--data-path", str(world / "navsim_logs" / "synthetic"), "--sensor-path",
+            str(world / "sensor_blobs" / "synthetic"), "--maps-root", str(world / "maps"), "--num-tokens", "1",
+            "--out-dir", str(tmp_path / "pictures"), "--collision-veto"]
+    with pytest.raises(ValueError, match="collision_veto"):  # the tiny preset has no dense head to read boxes from
+        visualize.main(args + ["--preset", "tiny"])
+    config = tmp_path / "dense.yaml"
+    config.write_text("preset: tiny\ndense_agent_head: true\n")
+    assert visualize.main(args + ["--config", str(config)]) == 0
+    pictures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pictures"]
+    assert len(pictures) == 1 and (tmp_path / "pictures").is_dir()

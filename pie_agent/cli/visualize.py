@@ -1,6 +1,7 @@
 """Picture PIE's prediction for scene tokens: BEV with map, agents, predicted boxes and velocity arrows, the
-selected anchor set, the 20 candidates (shaded by score), the chosen trajectory and the ground truth, plus
-the stitched camera strip (the paper's Fig. 5-6 in spirit). One PNG per token.
+selected anchor set, the 20 candidates (shaded by score; with ``--collision-veto`` the vetoed ones dashed red), the
+chosen trajectory and the ground truth, plus the stitched camera strip (the paper's Fig. 5-6 in spirit). One PNG
+per token.
 
     python -m pie_agent.cli.visualize --data-path $OPENSCENE_DATA_ROOT/navsim_logs/synthetic \
         --sensor-path $OPENSCENE_DATA_ROOT/sensor_blobs/synthetic --maps-root $NUPLAN_MAPS_ROOT \
@@ -29,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", default=None, help="PIEConfig YAML")
     parser.add_argument("--preset", default="small", help="PIEConfig preset when neither --config nor a stored one")
     parser.add_argument("--anchors", default=None, help="anchor .npz (overrides the config's anchor_path)")
+    parser.add_argument("--collision-veto", action="store_true",
+                        help="pick with PIEConfig.collision_veto (needs the dense head) and draw the vetoed candidates")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out-dir", default="pie_pictures")
     return parser
@@ -47,6 +50,8 @@ def choose_config(args: argparse.Namespace) -> Dict[str, Any]:
             values = stored_config(args.checkpoint) or values
     if args.anchors is not None:
         values["anchor_path"] = args.anchors
+    if args.collision_veto:
+        values["collision_veto"] = True
     return values
 
 
