@@ -66,13 +66,13 @@ DENSE_KEYS = ("dense_agent_states", "dense_agent_labels", "dense_agent_velocitie
 
 def _scored(work: Path, label: str, split: str, tag: str = "") -> Dict[str, np.ndarray]:
     """A scored set of the folder with its kept perception, restricted to the scenes the perception covers;
-    ``tag`` (:func:`bench.self_scoring.decode_tag` of LiDAR-measured velocities): the velocities of
+    ``tag`` (:func:`bench.perception_files.decode_tag` of LiDAR-measured velocities): the velocities of
     ``perception<tag>.npz`` for the same boxes, the network's kept as ``network_velocities``."""
     folder = work / "runs" / (f"candidates_{label}" + ("_train" if split == "train" else ""))
     name = "training_set.npz" if split == "train" else "test_set.npz"
     for path in (folder / name, folder / "perception.npz", folder / f"perception{tag}.npz"):
         if not path.is_file():
-            from bench.self_scoring import tag_options
+            from bench.perception_files import tag_options
 
             raise SystemExit(f"{path} is missing: run bench/learning.py --candidate-oracle and bench/self_scoring.py "
                              f"--fit-seeds 1{tag_options(tag)} on {work} first")
@@ -85,7 +85,7 @@ def _scored(work: Path, label: str, split: str, tag: str = "") -> Dict[str, np.n
         out = {key: saved[key][:m] for key in ("features", "epdms", "candidates", "tokens")}
         out.update({key: seen[key] for key in DENSE_KEYS})
     if tag:
-        from bench.self_scoring import same_box_velocities
+        from bench.perception_files import same_box_velocities
 
         out["network_velocities"] = out["dense_agent_velocities"]
         out["dense_agent_velocities"] = same_box_velocities(folder / f"perception{tag}.npz", out)
@@ -130,13 +130,14 @@ def evaluate(work: Path, label: str, thresholds: Sequence[float], seeds: int, ta
 
 
 def main(argv: List[str] = None) -> int:
+    from bench.perception_files import check_perception_arguments, decode_tag, perception_arguments
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", required=True, help="a bench/learning.py work folder self_scoring.py has read")
     parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
     parser.add_argument("--thresholds", default="0.5,0.3,0.2", help="comma-separated box thresholds in (0, 1)")
     parser.add_argument("--fit-seeds", type=int, default=3)
-    parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
-                        help="move the boxes at the LiDAR-measured velocities of perception_lvM.npz")
+    perception_arguments(parser, threshold=False, refine=False)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "clearance_threshold_probe.json"))
     args = parser.parse_args(argv)
@@ -149,9 +150,7 @@ def main(argv: List[str] = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    if args.lidar_velocity_search is not None and not 0.0 < args.lidar_velocity_search < float("inf"):
-        raise SystemExit(f"--lidar-velocity-search {args.lidar_velocity_search} must be a finite distance > 0 (m)")
-    from bench.self_scoring import decode_tag
+    check_perception_arguments(args)
 
     result = evaluate(Path(args.work), args.label, thresholds, args.fit_seeds,
                       decode_tag(None, args.lidar_velocity_search))

@@ -30,7 +30,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.self_scoring import NC, decode_tag, detections, perception, worlds_path  # noqa: E402
+from bench.perception_files import check_perception_arguments, decode_tag, detections, perception, \
+    perception_arguments  # noqa: E402
+from bench.self_scoring import NC, worlds_path  # noqa: E402
 
 # name -> (lead brake, side contacts at fault); lead brake None: --lead-brake
 VARIANTS = {"cv": (0.0, True), "cv_lead_brake": (None, True), "cv_lead_brake_no_lateral": (None, False)}
@@ -162,22 +164,16 @@ def main(argv: List[str] = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     work_folder_arguments(parser)
-    parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
+    perception_arguments(parser)
     parser.add_argument("--lead-brake", type=float, default=3.0, metavar="A",
                         help="m/s^2 the leads along the head's pick brake at in the second hypothesis")
     parser.add_argument("--scenes", type=int, default=0, help="only the first N test scenes (0: all)")
-    parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
-                        help="the boxes' velocities measured from the two LiDAR sweeps (as bench/self_scoring.py)")
-    parser.add_argument("--lidar-velocity-refine", type=int, default=0, metavar="N",
-                        help="and refined on the frame N back (bench/self_scoring.py's option)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "collision_veto.json"))
     args = parser.parse_args(argv)
-    if not (0.0 < args.threshold < 1.0):
-        parser.error(f"--threshold {args.threshold}: must be in (0, 1)")
-    if not (np.isfinite(args.lead_brake) and args.lead_brake > 0.0):
-        parser.error(f"--lead-brake {args.lead_brake}: must be a finite deceleration > 0")
-    if args.lidar_velocity_refine and args.lidar_velocity_search is None:
-        parser.error("--lidar-velocity-refine refines the measured velocities: give --lidar-velocity-search too")
+    check_perception_arguments(args)
+    if not (np.isfinite(args.lead_brake) and args.lead_brake > 0.0) or args.scenes < 0:
+        raise SystemExit(f"--lead-brake {args.lead_brake} must be a finite deceleration > 0, --scenes {args.scenes} "
+                         ">= 0")
     write_result(evaluate(args), args.out)
     return 0
 

@@ -88,7 +88,8 @@ def summary(rows: List[Dict[str, Any]], threshold: float) -> Dict[str, int]:
 def evaluate(work: Path, threshold: float, tag: str = "") -> Dict[str, Any]:
     from bench.detection_visibility import load_perception
     from bench.reranker_ceilings import metric_cache_paths
-    from bench.self_scoring import HEADS, picks, worlds_path
+    from bench.perception_files import HEADS
+    from bench.self_scoring import picks, worlds_path
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.candidate_scorer import SUBSCORE_NAMES
 
@@ -133,7 +134,7 @@ def main(argv: List[str] = None) -> int:
     args = parser.parse_args(argv)
     if not 0.0 < args.threshold < 1.0:
         raise SystemExit(f"--threshold {args.threshold} must be in (0, 1)")
-    from bench.self_scoring import decode_tag
+    from bench.perception_files import decode_tag
 
     result = evaluate(Path(args.work), args.threshold, decode_tag(args.dense_decode_radius))
     Path(args.out).write_text(json.dumps(result, indent=1))

@@ -62,10 +62,10 @@ def recall_by(values: np.ndarray, found: np.ndarray, edges: Sequence[float], uni
 
 def load_perception(work: Path, tag: str = ""):
     """(tokens, (S, K, 5) dense boxes, (S, K) logits) of ``perception<tag>.npz`` in the test set's candidate folder
-    (``tag``: :func:`bench.self_scoring.decode_tag` of another dense decode)."""
+    (``tag``: :func:`bench.perception_files.decode_tag` of another dense decode)."""
     path = work / "runs" / "candidates_t0" / f"perception{tag}.npz"
     if not path.is_file():
-        from bench.self_scoring import tag_options
+        from bench.perception_files import tag_options
 
         hint = tag_options(tag)
         raise SystemExit(f"{path} is missing: run bench/self_scoring.py{hint} on {work} first (it writes it)")
@@ -211,7 +211,7 @@ def main(argv: List[str] = None) -> int:
     args = parser.parse_args(argv)
     if args.pictures < 0:
         raise SystemExit(f"--pictures {args.pictures} must be >= 0")
-    from bench.self_scoring import decode_tag
+    from bench.perception_files import decode_tag
     from bench.self_scoring_analysis import scene_kinds, site_masks
 
     work = Path(args.work)

@@ -36,7 +36,8 @@ def matched_rows(work: Path, threshold: float, tags: Dict[str, str]) -> Dict[str
     (V,), ``lead`` (V,) bool and, per source in ``tags`` (name -> perception file tag), its (V, 2) velocities."""
     from bench.forecast_worlds import route_leads
     from bench.reranker_ceilings import metric_cache_paths
-    from bench.self_scoring import detections, same_box_velocities, tag_options, vehicle_agents, vehicles_in_ego_frame
+    from bench.perception_files import detections, same_box_velocities, tag_options
+    from bench.self_scoring import vehicle_agents, vehicles_in_ego_frame
     from navsim_ext.pdm.cache import load_metric_cache
     from pie_agent.diagnostics import match_agents
 
@@ -96,7 +97,7 @@ def error_summary(rows: Dict[str, np.ndarray], sources) -> Dict[str, Any]:
 
 
 def evaluate(work: Path, threshold: float, lidar_search: Optional[float], refine: int = 0) -> Dict[str, Any]:
-    from bench.self_scoring import decode_tag
+    from bench.perception_files import decode_tag
 
     tags = {"network": ""}
     if lidar_search is not None:
@@ -111,22 +112,14 @@ def evaluate(work: Path, threshold: float, lidar_search: Optional[float], refine
 
 
 def main(argv: List[str] = None) -> int:
+    from bench.perception_files import check_perception_arguments, perception_arguments
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", required=True, help="a bench/learning.py work folder self_scoring.py has read")
-    parser.add_argument("--threshold", type=float, default=0.5, help="sigmoid(logit) of a box PIE believes in")
-    parser.add_argument("--lidar-velocity-search", type=float, default=None, metavar="M",
-                        help="also the LiDAR-measured velocities of perception_lvM.npz")
-    parser.add_argument("--lidar-velocity-refine", type=int, default=0, metavar="N",
-                        help="with --lidar-velocity-search: also the velocities refined on the frame N back")
+    perception_arguments(parser)
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "velocity_error.json"))
     args = parser.parse_args(argv)
-    if not 0.0 < args.threshold < 1.0:
-        raise SystemExit(f"--threshold {args.threshold} must be in (0, 1)")
-    if args.lidar_velocity_search is not None and not 0.0 < args.lidar_velocity_search < float("inf"):
-        raise SystemExit(f"--lidar-velocity-search {args.lidar_velocity_search} must be a finite distance > 0 (m)")
-    if args.lidar_velocity_refine and (args.lidar_velocity_search is None or args.lidar_velocity_refine < 0):
-        raise SystemExit(f"--lidar-velocity-refine {args.lidar_velocity_refine} must be > 0 and needs "
-                         "--lidar-velocity-search")
+    check_perception_arguments(args)
     result = evaluate(Path(args.work), args.threshold, args.lidar_velocity_search, args.lidar_velocity_refine)
     for group, entry in result["groups"].items():
         parts = [f"{name} {value['mean_error']:.2f} (bias {value['speed_bias']:+.2f})"

@@ -272,8 +272,9 @@ def test_the_bench_end_to_end_on_a_hand_built_work_folder(tmp_path):
             bench.main(["--work", str(tmp_path), "--out", str(out), "--dense-decode-radius", bad])
     # LiDAR-measured velocities: their own perception file and worlds, the same boxes
     with pytest.MonkeyPatch.context() as patch:  # no such file and no checkpoint: a seeded pass would be needed
-        patch.setattr(bench, "_seeded_pass", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("seeded pass")))
-        patch.setattr(bench, "_agent", lambda *a, **k: None)
+        files = bench_module("bench.perception_files")  # the module self_scoring's perception() lives in
+        patch.setattr(files, "_seeded_pass", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("seeded pass")))
+        patch.setattr(files, "_agent", lambda *a, **k: None)
         with pytest.raises(RuntimeError, match="seeded pass"):
             bench.main(["--work", str(tmp_path), "--out", str(out), "--lidar-velocity-search", "5", "--threads", "1"])
     np.savez(runs / "candidates_t0" / "perception_lv5.npz", tokens=np.asarray(tokens), **kept)
@@ -301,7 +302,7 @@ def test_a_dense_decode_radius_reaches_the_agent_config(tmp_path, monkeypatch):
     """The option changes the agent's decode only: the stored config otherwise, the anchors and start kept."""
     import pie_agent.agent as agent_module
 
-    bench = _bench()
+    bench = bench_module("bench.perception_files")  # where the agent for the perception pass is built
     built = []
 
     class _Recorder:

@@ -47,10 +47,11 @@ def test_tag_options_name_the_command_of_each_perception_file():
     from tests._bench_helpers import bench_module as load
 
     self_scoring = load("self_scoring")
-    assert self_scoring.decode_tag(None, 5.0, 1) == "_lv5_f1"
-    assert self_scoring.tag_options("") == ""
-    assert self_scoring.tag_options("_lv5_f1") == " --lidar-velocity-search 5 --lidar-velocity-refine 1"
-    assert self_scoring.tag_options("_r2.5") == " --dense-decode-radius 2.5"
+    files = load("perception_files")
+    assert files.decode_tag(None, 5.0, 1) == "_lv5_f1"
+    assert files.tag_options("") == ""
+    assert files.tag_options("_lv5_f1") == " --lidar-velocity-search 5 --lidar-velocity-refine 1"
+    assert files.tag_options("_r2.5") == " --dense-decode-radius 2.5"
     for bad in (["--lidar-velocity-refine", "1"], ["--lidar-velocity-search", "5", "--lidar-velocity-refine", "1",
                                                    "--fit-seeds", "1"]):
         with pytest.raises(SystemExit, match="--lidar-velocity-refine"):
