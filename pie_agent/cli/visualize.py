@@ -50,7 +50,7 @@ def choose_config(args: argparse.Namespace) -> Dict[str, Any]:
             values = stored_config(args.checkpoint) or values
     if args.anchors is not None:
         values["anchor_path"] = args.anchors
-    if args.collision_veto:
+    if getattr(args, "collision_veto", False):  # pie-navsim-fit-scorer builds its config here too, without it
         values["collision_veto"] = True
     return values
 
