@@ -46,7 +46,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 import numpy as np
 
@@ -58,13 +58,13 @@ from bench.perception_files import HEADS, check_perception_arguments, decode_tag
     perception_arguments  # noqa: E402
 from bench.reranker_ceilings import BRAKE, WORLD_KEYS, _scored, metric_cache_paths  # noqa: E402
 from bench.self_scoring_analysis import by_scene_kind, drivable_report, fits_with_worlds  # noqa: E402
+from pie_agent.collision_veto import OWN_PATH_REACH  # noqa: E402  the agent's veto extends its own path as far
 
 NC, EPDMS = WORLD_KEYS.index("no_at_fault_collisions"), WORLD_KEYS.index("pdm_score")
 # whose objects a world holds; "found_true": the log's vehicles PIE's boxes match (centres within 2 m), with their
 # true boxes and velocities; "found_true_pie_velocity": the same boxes at PIE's velocities - true_vehicles ->
 # found_true -> found_true_pie_velocity -> perceived separates misses, velocity error and box error / false boxes
 SOURCES = ("perceived", "perceived_own_path", "true", "true_vehicles", "found_true", "found_true_pie_velocity")
-OWN_PATH_REACH = 60.0  # m: the head's pick extended straight on, so a lead beyond its 4 s still counts
 
 
 def own_path_line(cache, poses: np.ndarray) -> np.ndarray:

@@ -90,7 +90,8 @@ def reads_comfort(scorer: nn.Module) -> bool:
 def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, lidar: torch.Tensor,
                        bev_radius: float, threshold: float = 0.5, agent_threshold: float = 0.5,
                        previous_lidar: Optional[torch.Tensor] = None,
-                       ego_history: Optional[torch.Tensor] = None) -> torch.Tensor:
+                       ego_history: Optional[torch.Tensor] = None,
+                       simulated: Optional[np.ndarray] = None) -> torch.Tensor:
     """Batched PIE predictions and inputs -> (B, K, len(FEATURE_NAMES)) float32 features, each roughly in [-3, 3]:
     the :data:`SUMMARY_NAMES` of each candidate, its per-pose profile (:data:`PROFILE_NAMES`: position, heading, the
     BEV head's drivable probability under the pose, clearance to the predicted agents and to the current LiDAR
@@ -98,7 +99,8 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
     ego frame, (B, K, len(MOTION_FEATURE_NAMES)): the :mod:`pie_agent.lidar_motion` features appended; with
     ``ego_history`` (B, H, 7), :data:`pie_agent.candidate_comfort.EGO_HISTORY_KEY`, :data:`EGO_HISTORY_NAMES` last:
     the tracked path's :data:`pie_agent.tracked_path.TRACKED_FEATURE_NAMES`, then the seven
-    :data:`COMFORT_FEATURE_NAMES` (one LQR + bicycle simulation of the candidates serves both).
+    :data:`COMFORT_FEATURE_NAMES` (one LQR + bicycle simulation of the candidates serves both; ``simulated``: the
+    caller's :func:`pie_agent.tracked_path.simulate_batch` of the same candidates and history, if it has one).
 
     pred: ``trajectory_candidates`` (B, K, P, 3), ``trajectory_scores`` (B, K), ``bev_semantic_map`` (B, C, H, W),
     ``agent_states`` (B, N, 5), ``agent_labels`` (B, N) logits, optional ``agent_velocities`` (B, N, 2); status
@@ -150,7 +152,7 @@ def candidate_features(pred: Mapping[str, torch.Tensor], status: torch.Tensor, l
         features = torch.cat([features, motion_features(lidar, previous_lidar.to(lidar.device), poses, bev_radius)],
                              dim=-1)
     if ego_history is not None:  # one simulation of the candidates serves both groups
-        simulated = simulate_batch(poses, ego_history)
+        simulated = simulate_batch(poses, ego_history) if simulated is None else simulated
         tracked = tracked_features(simulated, poses, pred, lidar, bev_radius, threshold, agent_threshold,
                                    lidar_distance=lidar_distance, edge_distance=edge_map)
         comfort = comfort_features(poses, ego_history, simulated=simulated)

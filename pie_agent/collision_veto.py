@@ -151,11 +151,12 @@ def veto_scores(scores, vetoed):
 
 
 def colliding_batch(pred, ego_history: torch.Tensor, threshold: float, lead_brake: float = LEAD_BRAKE,
-                    lateral_at_fault: bool = True) -> torch.Tensor:
+                    lateral_at_fault: bool = True, simulated: Optional[np.ndarray] = None) -> torch.Tensor:
     """PIE's prediction dict (``trajectory_candidates`` (B, K, P, 3), ``trajectory_mode`` (B,) the head's pick whose
     path the leads follow, ``dense_agent_states`` (B, N, 5), ``dense_agent_labels`` (B, N) logits,
     ``dense_agent_velocities`` (B, N, 2)) and the (B, H, 7) ego histories -> (B, K) bool
-    :func:`colliding_candidates` of each sample with its boxes of ``sigmoid(logit) >= threshold``."""
+    :func:`colliding_candidates` of each sample with its boxes of ``sigmoid(logit) >= threshold``; ``simulated``:
+    the caller's (B, K, 41, 11) :func:`pie_agent.tracked_path.simulate_batch` of the same inputs."""
     candidates = pred["trajectory_candidates"].detach().double().cpu().numpy()
     head = pred["trajectory_mode"].detach().cpu().numpy()
     states = pred["dense_agent_states"].detach().double().cpu().numpy()
@@ -163,7 +164,8 @@ def colliding_batch(pred, ego_history: torch.Tensor, threshold: float, lead_brak
     velocities = pred["dense_agent_velocities"].detach().double().cpu().numpy()
     history = ego_history.detach().double().cpu().numpy()
     rows = [colliding_candidates(candidates[b], history[b], states[b][confident[b]], velocities[b][confident[b]],
-                                 candidates[b, int(head[b])], lead_brake, lateral_at_fault)
+                                 candidates[b, int(head[b])], lead_brake, lateral_at_fault,
+                                 simulated=None if simulated is None else simulated[b])
             for b in range(len(candidates))]
     return torch.from_numpy(np.stack(rows)).to(pred["trajectory_candidates"].device)
 

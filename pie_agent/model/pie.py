@@ -270,9 +270,14 @@ class PIEModel(nn.Module):
         if reads_comfort(self._candidate_scorer) and ego_history is None:
             raise KeyError(f"PIEModel: the candidate scorer reads the history comfort features and the feature dict "
                            f"lacks {EGO_HISTORY_KEY!r} (a feature cache written before it: rebuild the cache)")
+        simulated = None  # the candidates as the scorer drives them: simulated once for the features and the veto
+        if ego_history is not None and self.config.collision_veto:
+            from pie_agent.tracked_path import simulate_batch
+
+            simulated = simulate_batch(pred["trajectory_candidates"], ego_history)
         features = candidate_features(pred, status, lidar, self.config.bev_radius,
                                       self.config.drivable_check_threshold, previous_lidar=previous_lidar,
-                                      ego_history=ego_history)
+                                      ego_history=ego_history, simulated=simulated)
         with torch.no_grad():
             scores = self._candidate_scorer.to(features.device)(features)
         if self.config.candidate_scorer_hc_gate:  # HC is exact here, so a hard rule rather than a learned preference
@@ -280,13 +285,14 @@ class PIEModel(nn.Module):
 
             scores = gate_on_comfort(scores, features)
         if self.config.collision_veto:  # after the comfort gate: a collision costs more than discomfort
-            scores = self._veto(pred, inputs, scores)
+            scores = self._veto(pred, inputs, scores, simulated)
         self._repick(pred, scores.argmax(dim=-1))
 
-    def _veto(self, pred: Dict[str, torch.Tensor], inputs: Dict[str, torch.Tensor],
-              scores: torch.Tensor) -> torch.Tensor:
+    def _veto(self, pred: Dict[str, torch.Tensor], inputs: Dict[str, torch.Tensor], scores: torch.Tensor,
+              simulated=None) -> torch.Tensor:
         """``scores`` (B, K) with the candidates that collide with the dense boxes ranked last (not in the paper,
-        :mod:`pie_agent.collision_veto`); the (B, K) verdicts stay as ``trajectory_vetoed``."""
+        :mod:`pie_agent.collision_veto`); the (B, K) verdicts stay as ``trajectory_vetoed``; ``simulated``: the
+        candidates' simulation if the caller has one."""
         from pie_agent.candidate_comfort import EGO_HISTORY_KEY
         from pie_agent.collision_veto import colliding_batch, veto_scores
 
@@ -294,7 +300,7 @@ class PIEModel(nn.Module):
             raise KeyError(f"PIEModel: collision_veto drives the candidates from the ego status and the feature dict "
                            f"lacks {EGO_HISTORY_KEY!r} (a feature cache written before it: rebuild the cache)")
         vetoed = colliding_batch(pred, inputs[EGO_HISTORY_KEY], self.config.collision_veto_threshold,
-                                 self.config.collision_veto_lead_brake)
+                                 self.config.collision_veto_lead_brake, simulated=simulated)
         pred["trajectory_vetoed"] = vetoed
         return veto_scores(scores, vetoed)
 
