@@ -84,57 +84,86 @@ def forecast_corners(states: np.ndarray, velocities: np.ndarray, braking: Option
     return corners[None] + (distance[..., None] * direction[None])[:, :, None, :]
 
 
-def at_fault_collisions(simulated: np.ndarray, corners: np.ndarray, speeds: np.ndarray,
-                        lateral_at_fault: bool = True) -> np.ndarray:
-    """(K, T, 11) simulated ego states, (T, N, 4, 2) object corners and (N,) their speeds -> (K,) bool: the
-    candidate has an at-fault collision by NAVSIM's rules (objects slower than 0.05 m/s are stopped tracks: any
-    contact with a moving ego is its fault). ``lateral_at_fault``: count side contacts, which NAVSIM blames on the
-    ego only in several lanes or off the road - unknown without the map, so True errs towards caution."""
+def at_fault_contact_times(simulated: np.ndarray, corners: np.ndarray, speeds: np.ndarray,
+                           lateral_at_fault: bool = True) -> np.ndarray:
+    """(K, T, 11) simulated ego states, (T, N, 4, 2) object corners and (N,) their speeds -> (K,) seconds from now
+    of each candidate's first at-fault collision by NAVSIM's rules (inf: none; objects slower than 0.05 m/s are
+    stopped tracks: any contact with a moving ego is its fault). ``lateral_at_fault``: count side contacts, which
+    NAVSIM blames on the ego only in several lanes or off the road - unknown without the map, so True errs towards
+    caution."""
     k, t = simulated.shape[:2]
     if corners.shape[1] == 0:
-        return np.zeros(k, dtype=bool)
+        return np.full(k, np.inf)
     ego = ego_corners(simulated)  # (K, T, 5, 2)
     areas = np.zeros((k, t, 3), dtype=bool)
     areas[..., MULTIPLE_LANES] = lateral_at_fault
     n = corners.shape[1]
-    scores, _ = no_at_fault_collisions(simulated, ego, polygons_from_corners(ego), corner_bounds(ego[..., :4, :]),
-                                       areas, polygons_from_corners(corners[:t]), corner_bounds(corners[:t]),
-                                       np.asarray(speeds) <= STOPPED_SPEED, np.ones(n, dtype=bool))
-    return scores < 1.0
+    _, first = no_at_fault_collisions(simulated, ego, polygons_from_corners(ego), corner_bounds(ego[..., :4, :]),
+                                      areas, polygons_from_corners(corners[:t]), corner_bounds(corners[:t]),
+                                      np.asarray(speeds) <= STOPPED_SPEED, np.ones(n, dtype=bool))
+    # every box is a vehicle here, so any at-fault contact zeroes NC: a finite time is exactly the scorer's verdict
+    return first * DT  # step index -> seconds
 
 
-def colliding_candidates(candidates: np.ndarray, history: np.ndarray, states: np.ndarray, velocities: np.ndarray,
-                         lead_path: Optional[np.ndarray] = None, lead_brake: float = LEAD_BRAKE,
-                         lateral_at_fault: bool = True, interval: float = 0.5,
-                         simulated: Optional[np.ndarray] = None) -> np.ndarray:
+def at_fault_collisions(simulated: np.ndarray, corners: np.ndarray, speeds: np.ndarray,
+                        lateral_at_fault: bool = True) -> np.ndarray:
+    """(K,) bool: the candidate has an at-fault collision (:func:`at_fault_contact_times` is finite)."""
+    return np.isfinite(at_fault_contact_times(simulated, corners, speeds, lateral_at_fault))
+
+
+def contact_times(candidates: np.ndarray, history: np.ndarray, states: np.ndarray, velocities: np.ndarray,
+                  lead_path: Optional[np.ndarray] = None, brakes=(0.0, LEAD_BRAKE), lateral_at_fault: bool = True,
+                  interval: float = 0.5, simulated: Optional[np.ndarray] = None) -> np.ndarray:
     """(K, P, 3) candidates, the (H, 7) ego history (:data:`navsim_ext.pdm.ego_comfort.HISTORY_COLUMNS`), PIE's
-    (N, 5) confident boxes and (N, 2) velocities -> (K,) bool: collides at fault under constant velocity, or with
-    the leads along ``lead_path`` (P, 3; default: the first candidate) braking at ``lead_brake`` (0: no braking
-    hypothesis). Boxes that overlap the ego now are dropped, as the scorer drops such tracks. ``simulated``: the
-    caller's (K, 41, 11) :func:`simulate_candidates` of the same inputs."""
+    (N, 5) confident boxes and (N, 2) velocities -> (len(brakes), K) seconds of each candidate's first at-fault
+    contact (inf: none) under each hypothesis: ``0`` every box straight on at its velocity; ``b > 0`` the sooner of
+    that and the contact when the leads along ``lead_path`` (P, 3; default: the first candidate) brake at ``b``
+    m/s^2 to a stop (no lead: the constant-velocity times), so a finite time is the veto's verdict for that brake.
+    Boxes that overlap the ego now are dropped, as the scorer drops such tracks. ``simulated``: the caller's
+    (K, 41, 11) :func:`simulate_candidates` of the same inputs."""
     candidates = np.asarray(candidates, dtype=np.float64)
     states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
     velocities = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+    brakes = np.asarray(brakes, dtype=np.float64).reshape(-1)
     if len(states) != len(velocities) or candidates.ndim != 3:
-        raise ValueError(f"colliding_candidates: candidates {candidates.shape} must be (K, P, 3), boxes "
+        raise ValueError(f"contact_times: candidates {candidates.shape} must be (K, P, 3), boxes "
                          f"{states.shape} and velocities {velocities.shape} the same N")
-    if not (np.isfinite(lead_brake) and lead_brake >= 0.0):
-        raise ValueError(f"colliding_candidates: lead_brake must be a finite deceleration >= 0, got {lead_brake}")
+    if not (np.isfinite(brakes).all() and (brakes >= 0.0).all()):
+        raise ValueError(f"contact_times: every brake must be a finite deceleration >= 0, got {brakes.tolist()}")
     simulated = simulate_candidates(candidates, history, interval) if simulated is None else simulated
+    out = np.full((len(brakes), len(candidates)), np.inf)
     if len(states):
         import shapely
 
         now = shapely.intersects(polygons_from_corners(box_corners(*states.T)),
                                  polygons_from_corners(ego_corners(simulated[0, 0])))
         states, velocities = states[~now], velocities[~now]
+    if not len(states):
+        return out
     speeds = np.linalg.norm(velocities, axis=-1)
-    hit = at_fault_collisions(simulated, forecast_corners(states, velocities), speeds, lateral_at_fault)
-    if lead_brake > 0.0 and len(states):
-        leads = own_path_leads(states, candidates[0] if lead_path is None else lead_path)
-        if leads.any():
-            braking = forecast_corners(states, velocities, leads, lead_brake)
-            hit |= at_fault_collisions(simulated, braking, speeds, lateral_at_fault)
-    return hit
+    straight = at_fault_contact_times(simulated, forecast_corners(states, velocities), speeds, lateral_at_fault)
+    leads = own_path_leads(states, candidates[0] if lead_path is None else lead_path) if (brakes > 0).any() else None
+    for row, brake in enumerate(brakes):
+        if brake == 0.0 or not leads.any():
+            out[row] = straight
+        else:  # a braking lead can only make a contact earlier: the sooner of the two
+            braking = forecast_corners(states, velocities, leads, brake)
+            out[row] = np.minimum(straight, at_fault_contact_times(simulated, braking, speeds, lateral_at_fault))
+    return out
+
+
+def colliding_candidates(candidates: np.ndarray, history: np.ndarray, states: np.ndarray, velocities: np.ndarray,
+                         lead_path: Optional[np.ndarray] = None, lead_brake: float = LEAD_BRAKE,
+                         lateral_at_fault: bool = True, interval: float = 0.5,
+                         simulated: Optional[np.ndarray] = None) -> np.ndarray:
+    """(K, P, 3) candidates, the (H, 7) ego history, PIE's (N, 5) confident boxes and (N, 2) velocities -> (K,)
+    bool: collides at fault under constant velocity, or with the leads along ``lead_path`` (default: the first
+    candidate) braking at ``lead_brake`` (0: no braking hypothesis); :func:`contact_times` of both is finite."""
+    if not (np.isfinite(lead_brake) and lead_brake >= 0.0):
+        raise ValueError(f"colliding_candidates: lead_brake must be a finite deceleration >= 0, got {lead_brake}")
+    brakes = (0.0, lead_brake) if lead_brake > 0.0 else (0.0,)
+    return np.isfinite(contact_times(candidates, history, states, velocities, lead_path, brakes, lateral_at_fault,
+                                     interval, simulated)).any(axis=0)
 
 
 def veto_scores(scores, vetoed):
@@ -170,5 +199,5 @@ def colliding_batch(pred, ego_history: torch.Tensor, threshold: float, lead_brak
     return torch.from_numpy(np.stack(rows)).to(pred["trajectory_candidates"].device)
 
 
-__all__ = ["LEAD_BRAKE", "travelled", "own_path_leads", "forecast_corners", "at_fault_collisions",
-           "colliding_candidates", "colliding_batch", "veto_scores"]
+__all__ = ["LEAD_BRAKE", "travelled", "own_path_leads", "forecast_corners", "at_fault_contact_times",
+           "at_fault_collisions", "contact_times", "colliding_candidates", "colliding_batch", "veto_scores"]

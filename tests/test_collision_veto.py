@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from pie_agent.collision_veto import (colliding_batch, colliding_candidates, forecast_corners, own_path_leads,
-                                      travelled, veto_scores)
+from pie_agent.collision_veto import (colliding_batch, colliding_candidates, contact_times, forecast_corners,
+                                      own_path_leads, travelled, veto_scores)
 from pie_agent.config import PIEConfig
 
 TIMES = 0.5 * np.arange(1, 9)
@@ -51,6 +51,31 @@ def test_a_braking_lead_vetoes_the_follower_that_constant_velocity_lets_through(
         assert own_path_leads(other, candidates[0]).tolist() == [False]
     assert own_path_leads(_box(-10.0), candidates[0]).tolist() == [False]  # behind
     assert own_path_leads(_box(70.0, y=1.0), candidates[0]).tolist() == [True]  # past the 4 s, on the extension
+
+
+def test_contact_times_are_the_first_at_fault_contact_and_the_veto_reads_them():
+    from navsim_ext.pdm.ego_comfort import simulate_candidates
+    from navsim_ext.pdm.geometry import ego_corners
+
+    candidates = np.stack([_straight(10.0), _stopping(10.0), _straight(10.0, y=6.0)])
+    lead, velocity = _box(25.0), np.array([[10.0, 0.0]])
+    times = contact_times(candidates, _history(10.0), lead, velocity, brakes=(0.0, 1.5, 3.0, 5.0, 8.0))
+    assert times.shape == (5, 3) and np.isinf(times[0]).all()  # at the same speed nothing happens
+    assert np.isinf(times[1, 0])  # 1.5 m/s^2: the gap closes to ~7 m in the 4 s, no contact
+    assert np.isinf(times[:, 1:]).all()  # the stopping candidate and the one in the next lane never touch it
+    # the first contact by hand: the lead's rear edge against the ego's front edge, from the simulated path
+    simulated = simulate_candidates(candidates[:1], _history(10.0))
+    front = ego_corners(simulated)[0, :, :4, 0].max(axis=1)  # (41,) the ego's front x
+    for row, brake in ((2, 3.0), (3, 5.0), (4, 8.0)):
+        rear = 25.0 - 2.25 + travelled(np.array([10.0]), np.arange(41) * 0.1, brake)[:, 0]
+        assert times[row, 0] == pytest.approx(0.1 * np.argmax(front >= rear))
+    assert times[4, 0] < times[3, 0] < times[2, 0] < 4.0  # a harder brake: an earlier contact
+    vetoed = colliding_candidates(candidates, _history(10.0), lead, velocity, lead_brake=3.0)
+    np.testing.assert_array_equal(vetoed, np.isfinite(times[[0, 2]]).any(axis=0))
+    none = contact_times(candidates, _history(10.0), np.zeros((0, 5)), np.zeros((0, 2)))
+    assert none.shape == (2, 3) and np.isinf(none).all()
+    with pytest.raises(ValueError, match="brake"):
+        contact_times(candidates, _history(10.0), lead, velocity, brakes=(0.0, np.nan))
 
 
 def test_who_is_at_fault_follows_navsim():
@@ -110,7 +135,7 @@ def test_veto_scores_put_vetoed_last_and_never_empty_the_choice():
 
 
 def test_bad_inputs_are_named():
-    with pytest.raises(ValueError, match="colliding_candidates"):
+    with pytest.raises(ValueError, match=r"contact_times: candidates \(8, 3\)"):
         colliding_candidates(np.zeros((8, 3)), _history(1.0), np.zeros((0, 5)), np.zeros((0, 2)))
     with pytest.raises(ValueError, match="velocities"):
         colliding_candidates(np.zeros((1, 8, 3)), _history(1.0), _box(5.0), np.zeros((2, 2)))
