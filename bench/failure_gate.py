@@ -121,14 +121,19 @@ def gate_probability(x: np.ndarray, failed: np.ndarray, z: np.ndarray, seeds: in
     return np.mean([fit_gate(x, failed, seed, epochs)(z) for seed in range(seeds)], axis=0)
 
 
-def gated_picks(rank: np.ndarray, veto: np.ndarray, probability: np.ndarray, epdms: np.ndarray) -> Dict[str, float]:
-    """Mean EPDMS (percent) of the pick per ``lambda`` of :data:`LAMBDAS` (veto first, then rank + lambda *
-    log(1 - p)) and of the plain ranking (``no_veto``)."""
+def gated_pick(rank: np.ndarray, veto: np.ndarray, probability: np.ndarray, lam: float) -> np.ndarray:
+    """(M,) the pick of each scene: the veto first, then rank + ``lam`` * log(1 - p)."""
     from pie_agent.collision_veto import veto_scores
 
-    rows, safe = np.arange(len(rank)), np.log1p(-np.minimum(probability, 1.0 - 1e-6))
-    out = {f"{lam:g}": 100 * float(epdms[rows, veto_scores(rank + lam * safe, veto).argmax(axis=1)].mean())
-           for lam in LAMBDAS}
+    safe = np.log1p(-np.minimum(probability, 1.0 - 1e-6))
+    return veto_scores(rank + lam * safe, veto).argmax(axis=1)
+
+
+def gated_picks(rank: np.ndarray, veto: np.ndarray, probability: np.ndarray, epdms: np.ndarray) -> Dict[str, float]:
+    """Mean EPDMS (percent) of :func:`gated_pick` per ``lambda`` of :data:`LAMBDAS` and of the plain ranking
+    (``no_veto``)."""
+    rows = np.arange(len(rank))
+    out = {f"{lam:g}": 100 * float(epdms[rows, gated_pick(rank, veto, probability, lam)].mean()) for lam in LAMBDAS}
     return {**out, "no_veto": 100 * float(epdms[rows, rank.argmax(axis=1)].mean())}
 
 
@@ -159,12 +164,10 @@ def against_nc(veto: np.ndarray, failed: np.ndarray) -> Dict[str, float]:
 
 
 def evaluate(args) -> Dict[str, Any]:
-    import torch
-
     from bench.candidate_scorer_variants import scored_sets
+    from bench.collision_veto import rankers
     from navsim_ext.evaluation.compare import paired_score_difference
-    from pie_agent.candidate_scorer import SUBSCORE_NAMES, load_scorer
-    from pie_agent.collision_veto import veto_scores
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
 
     started = time.perf_counter()
     checkpoint, sets = scored_sets(args)
@@ -192,24 +195,22 @@ def evaluate(args) -> Dict[str, Any]:
             cv_sums[key] = cv_sums.get(key, 0.0) + value * held.sum()
     cv = {key: round(float(value) / len(folds), 2) for key, value in cv_sums.items()}
     chosen = max((f"{lam:g}" for lam in LAMBDAS), key=lambda key: cv[key])
-    ensemble = load_scorer(work / "runs" / f"candidates_{args.label}_train" / "candidate_scorer_ensemble.pt").eval()
-    with torch.no_grad():
-        rank = ensemble(torch.from_numpy(test["features"].astype(np.float32))).numpy()
+    rank = rankers(work, args.label, sets["test"], len(test["epdms"]))["learned_ensemble"]  # the agent's ensemble
     probability = gate_probability(train["x"], train["failed"], test["x"], args.gate_seeds, args.fit_epochs)
     picks = gated_picks(rank, test["veto"], probability, test["epdms"])
     tokens, rows = [str(t) for t in sets["test"]["tokens"]], np.arange(len(rank))
 
     def per_scene(lam: float) -> Dict[str, float]:
-        safe = np.log1p(-np.minimum(probability, 1.0 - 1e-6))
-        return dict(zip(tokens, test["epdms"][rows, veto_scores(rank + lam * safe, test["veto"]).argmax(axis=1)]))
+        return dict(zip(tokens, test["epdms"][rows, gated_pick(rank, test["veto"], probability, lam)]))
     refit = {}
     for name, extra in (("without_columns", False), ("with_columns", True)):
-        x_train = train["x"] if extra else train["features"]
-        x_test = test["x"] if extra else test["features"]
-        refit[name] = [{key: round(value, 2) for key, value in gated_picks(
-            ensemble_rank(x_train, train["epdms"], x_test, args.members, seed, args.fit_epochs), test["veto"],
-            np.zeros_like(test["epdms"]), test["epdms"]).items() if key in ("0", "no_veto")}
-            for seed in (0, 10)]
+        x_train, x_test = (train["x"], test["x"]) if extra else (train["features"], test["features"])
+        refit[name] = []
+        for seed in (0, 10):
+            fitted = ensemble_rank(x_train, train["epdms"], x_test, args.members, seed, args.fit_epochs)
+            vetoed_pick = gated_pick(fitted, test["veto"], np.zeros_like(fitted), 0.0)
+            refit[name].append({"0": round(100 * float(test["epdms"][rows, vetoed_pick].mean()), 2),
+                                "no_veto": round(100 * float(test["epdms"][rows, fitted.argmax(axis=1)].mean()), 2)})
     machine = {"python": platform.python_version(), "processor": platform.processor(), "torch_threads": args.threads}
     return {"benchmark": "failure_gate", "machine": machine, "work": str(work), "label": args.label,
             "checkpoint": checkpoint, "thresholds": THRESHOLDS, "brakes": BRAKES, "lambdas": LAMBDAS,

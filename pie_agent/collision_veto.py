@@ -105,12 +105,6 @@ def at_fault_contact_times(simulated: np.ndarray, corners: np.ndarray, speeds: n
     return first * DT  # step index -> seconds
 
 
-def at_fault_collisions(simulated: np.ndarray, corners: np.ndarray, speeds: np.ndarray,
-                        lateral_at_fault: bool = True) -> np.ndarray:
-    """(K,) bool: the candidate has an at-fault collision (:func:`at_fault_contact_times` is finite)."""
-    return np.isfinite(at_fault_contact_times(simulated, corners, speeds, lateral_at_fault))
-
-
 def contact_times(candidates: np.ndarray, history: np.ndarray, states: np.ndarray, velocities: np.ndarray,
                   lead_path: Optional[np.ndarray] = None, brakes=(0.0, LEAD_BRAKE), lateral_at_fault: bool = True,
                   interval: float = 0.5, simulated: Optional[np.ndarray] = None) -> np.ndarray:
@@ -200,4 +194,4 @@ def colliding_batch(pred, ego_history: torch.Tensor, threshold: float, lead_brak
 
 
 __all__ = ["LEAD_BRAKE", "travelled", "own_path_leads", "forecast_corners", "at_fault_contact_times",
-           "at_fault_collisions", "contact_times", "colliding_candidates", "colliding_batch", "veto_scores"]
+           "contact_times", "colliding_candidates", "colliding_batch", "veto_scores"]
