@@ -14,6 +14,15 @@ leads, side contacts counted or not.
 map; where that script's worlds file of the same perception exists, the report gives how often the two verdicts
 agree per candidate (the map-free approximation's price).
 
+``--true-vehicles`` (privileged, a diagnosis) replaces PIE's boxes by the log's frame-0 vehicle agents at their true
+boxes and velocities (:func:`bench.self_scoring.vehicles_in_ego_frame`: what a perfect dense head would output), so
+the same hypotheses run on perfect perception of the present: what better boxes could still give the veto.
+
+``--known-failures`` (privileged, a diagnosis) adds vetoes that know each candidate's real multiplicative failures
+(its sub-scores from the scoring: NC, DAC, DDC, TLC, alone and combined, and the map's three added to the box veto),
+and, for comparison, the map side the agent could know: PIE's own BEV off-road verdict (the candidate set's
+``off_drivable``, ``PIEConfig.drivable_check``'s) alone and added to the box veto.
+
     python bench/collision_veto.py --work /work/learn29 --threshold 0.3 --out bench/results/collision_veto.json
 """
 from __future__ import annotations
@@ -23,7 +32,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -32,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.perception_files import check_perception_arguments, decode_tag, detections, perception, \
     perception_arguments  # noqa: E402
-from bench.self_scoring import NC, worlds_path  # noqa: E402
+from bench.self_scoring import NC, vehicles_in_ego_frame, worlds_path  # noqa: E402
 
 # name -> (lead brake, side contacts at fault); lead brake None: --lead-brake
 VARIANTS = {"cv": (0.0, True), "cv_lead_brake": (None, True), "cv_lead_brake_no_lateral": (None, False)}
@@ -44,9 +53,10 @@ def history_row(cache) -> np.ndarray:
     return np.concatenate([np.zeros(3), cache.ego_state[3:7]])[None]
 
 
-def vetoes(work: Path, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray], threshold: float,
+def vetoes(work: Path, scored: Dict[str, np.ndarray], kept: Optional[Dict[str, np.ndarray]], threshold: float,
            lead_brake: float, n: int) -> Dict[str, np.ndarray]:
-    """(N, K) bool per :data:`VARIANTS` name: the candidate collides with PIE's boxes (one simulation per scene)."""
+    """(N, K) bool per :data:`VARIANTS` name: the candidate collides with PIE's boxes (one simulation per scene);
+    ``kept`` None: with the log's true frame-0 vehicles instead (privileged)."""
     from tqdm import tqdm
 
     from bench.reranker_ceilings import metric_cache_paths
@@ -58,14 +68,39 @@ def vetoes(work: Path, scored: Dict[str, np.ndarray], kept: Dict[str, np.ndarray
     paths = metric_cache_paths(work, tokens, ("metric_cache_v2",))
     out = {name: np.zeros(scored["epdms"][:n].shape, dtype=bool) for name in VARIANTS}
     for i, token in enumerate(tqdm(tokens, desc="collision veto", unit="scene")):
-        candidates, history = scored["candidates"][i], history_row(load_metric_cache(paths[token]))
+        cache = load_metric_cache(paths[token])
+        candidates, history = scored["candidates"][i], history_row(cache)
         simulated = simulate_candidates(candidates, history)
-        states, velocities = detections(kept, i, "dense_", threshold)
+        states, velocities = vehicles_in_ego_frame(cache) if kept is None else detections(kept, i, "dense_", threshold)
         head_path = candidates[int(scored["scores"][i].argmax())]
         for name, (brake, lateral) in VARIANTS.items():
             out[name][i] = colliding_candidates(candidates, history, states, velocities, head_path,
                                                 lead_brake if brake is None else brake, lateral, simulated=simulated)
     return out
+
+
+def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n: int) -> Dict[str, np.ndarray]:
+    """(N, K) bool per name: vetoes that know the candidates' real multiplicative failures (privileged), and PIE's
+    BEV off-road verdict, each alone and with ``box_veto`` (the ``cv_lead_brake`` variant)."""
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
+
+    fails = {short: scored["subscores"][:n][..., SUBSCORE_NAMES.index(name)] < 1.0 for short, name in (
+        ("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"),
+        ("ddc", "driving_direction_compliance"), ("tlc", "traffic_light_compliance"))}
+    known_map = fails["dac"] | fails["ddc"] | fails["tlc"]
+    off_road = np.asarray(scored["off_drivable"][:n]) > 0.5
+    return {"known_nc": fails["nc"], "known_dac": fails["dac"], "known_nc_dac": fails["nc"] | fails["dac"],
+            "known_multiplicative": fails["nc"] | known_map, "cv_lead_brake+known_dac": box_veto | fails["dac"],
+            "cv_lead_brake+known_dac_ddc_tlc": box_veto | known_map, "bev_off_drivable": off_road,
+            "cv_lead_brake+bev_off_drivable": box_veto | off_road}
+
+
+def precision_recall(veto: np.ndarray, subscores: np.ndarray) -> Dict[str, List[float]]:
+    """[precision, recall] of a (N, K) veto against the candidates' real NC failures and against any real
+    multiplicative failure (NC, DAC, DDC or TLC < 1; ``subscores`` (N, K, 8) in SUBSCORE_NAMES order)."""
+    truth = {"nc": subscores[..., 0] < 1.0, "multiplicative": subscores[..., :4].min(axis=-1) < 1.0}
+    return {name: [round(float((veto & fails).sum() / max(int(veto.sum()), 1)), 4),
+                   round(float((veto & fails).sum() / max(int(fails.sum()), 1)), 4)] for name, fails in truth.items()}
 
 
 def rankers(work: Path, label: str, scored: Dict[str, np.ndarray], n: int) -> Dict[str, np.ndarray]:
@@ -114,13 +149,16 @@ def evaluate(args) -> Dict[str, Any]:
     checkpoint, sets = scored_sets(args)
     test, work = sets["test"], Path(args.work)
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
-    kept = perception(work, args.label, checkpoint, args.preset, test, lidar_search=args.lidar_velocity_search,
-                      refine=args.lidar_velocity_refine)
-    if "dense_agent_states" not in kept:
+    kept = None if args.true_vehicles else perception(work, args.label, checkpoint, args.preset, test,
+                                                      lidar_search=args.lidar_velocity_search,
+                                                      refine=args.lidar_velocity_refine)
+    if kept is not None and "dense_agent_states" not in kept:
         raise SystemExit(f"{checkpoint}: no dense head's boxes (dense_agent_head=false): the veto reads them")
     started = time.perf_counter()
     vetoed = vetoes(work, test, kept, args.threshold, args.lead_brake, n)
     seconds = round(time.perf_counter() - started, 1)
+    if args.known_failures:
+        vetoed.update(known_failure_vetoes(test, vetoed["cv_lead_brake"], n))
     tokens, rows, epdms = [str(t) for t in test["tokens"][:n]], np.arange(n), test["epdms"][:n]
     nc = test["subscores"][:n][..., SUBSCORE_NAMES.index("no_at_fault_collisions")]
     ep = test["subscores"][:n][..., SUBSCORE_NAMES.index("ego_progress")]
@@ -152,11 +190,14 @@ def evaluate(args) -> Dict[str, Any]:
             "work": str(args.work), "label": args.label, "checkpoint": checkpoint, "threshold": args.threshold,
             "lead_brake": args.lead_brake, "dense_velocity_lidar_search_m": args.lidar_velocity_search,
             "dense_velocity_lidar_refine_frames_back": args.lidar_velocity_refine, "test_scenes": n,
+            "boxes": "true_vehicles (privileged)" if args.true_vehicles else "pie_dense",
             "veto_seconds": seconds, "vetoed_share": {name: round(float(v.mean()), 4) for name, v in vetoed.items()},
             "all_vetoed_scenes": {name: int(v.all(axis=1).sum()) for name, v in vetoed.items()},
+            "precision_recall": {name: precision_recall(v, test["subscores"][:n]) for name, v in vetoed.items()},
             "test_head_epdms": report["head"]["test_epdms"],
             "test_oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2), "picks": report,
-            "scorer_agreement": scorer_agreement(work, args, vetoed, n)}
+            "scorer_agreement": {"skipped": "--true-vehicles"} if args.true_vehicles
+            else scorer_agreement(work, args, vetoed, n)}
 
 
 def main(argv: List[str] = None) -> int:
@@ -167,6 +208,12 @@ def main(argv: List[str] = None) -> int:
     perception_arguments(parser)
     parser.add_argument("--lead-brake", type=float, default=3.0, metavar="A",
                         help="m/s^2 the leads along the head's pick brake at in the second hypothesis")
+    parser.add_argument("--true-vehicles", action="store_true",
+                        help="privileged diagnosis: the log's frame-0 vehicles at their true boxes and velocities "
+                        "instead of PIE's boxes")
+    parser.add_argument("--known-failures", action="store_true",
+                        help="privileged diagnosis: add vetoes that know the candidates' real NC / DAC / DDC / TLC "
+                        "failures, and PIE's BEV off-road verdict for comparison")
     parser.add_argument("--scenes", type=int, default=0, help="only the first N test scenes (0: all)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "collision_veto.json"))
     args = parser.parse_args(argv)

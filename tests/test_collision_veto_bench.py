@@ -106,3 +106,54 @@ def test_the_learning_bench_rows_of_the_veto(tmp_path):
     with pytest.raises(ValueError, match="--candidate-oracle"):
         learning.main(["--out", str(tmp_path / "out"), "--collision-veto"])
     assert not (tmp_path / "out" / "world").exists()  # refused before any work
+
+
+def test_the_true_vehicles_replace_pies_boxes(tmp_path):
+    """``--true-vehicles``: PIE misses the lead (no confident box), so its veto changes nothing; the log's true
+    vehicles bring the lead back and the veto picks as when PIE saw it exactly."""
+    bench = bench_module("collision_veto")
+    runs = _work_folder(tmp_path)
+    with np.load(runs / "candidates_t0" / "perception.npz") as saved:
+        kept = dict(saved)
+    kept["dense_agent_labels"] = np.full_like(kept["dense_agent_labels"], -4.0)  # sigmoid 0.018: no box
+    np.savez(runs / "candidates_t0" / "perception.npz", **kept)
+    blind, true = tmp_path / "blind.json", tmp_path / "true.json"
+    assert bench.main(["--work", str(tmp_path), "--out", str(blind), "--threads", "1"]) == 0
+    assert bench.main(["--work", str(tmp_path), "--out", str(true), "--threads", "1", "--true-vehicles"]) == 0
+    blind, true = json.loads(blind.read_text()), json.loads(true.read_text())
+    assert blind["boxes"] == "pie_dense" and true["boxes"].startswith("true_vehicles")
+    assert blind["vetoed_share"] == {"cv": 0.0, "cv_lead_brake": 0.0, "cv_lead_brake_no_lateral": 0.0}
+    assert blind["picks"]["head"]["cv_lead_brake"]["test_epdms"] == 0.0  # still rams
+    assert true["vetoed_share"]["cv"] == pytest.approx(1 / 3, abs=1e-4)
+    assert true["picks"]["head"]["cv"]["test_epdms"] == 90.0
+    assert true["picks"]["head"]["cv_lead_brake"]["test_epdms"] == 50.0
+    assert true["scorer_agreement"] == {"skipped": "--true-vehicles"}
+
+
+def test_vetoes_that_know_the_failures(tmp_path):
+    """``--known-failures``: the real failures as vetoes (privileged) and PIE's BEV off-road verdict, alone and with
+    the box veto, scored like the box veto; precision / recall against the real NC and multiplicative failures."""
+    bench = bench_module("collision_veto")
+    runs = _work_folder(tmp_path)
+    with np.load(runs / "candidates_t0" / "test_set.npz") as saved:
+        scored = dict(saved)
+    scored["subscores"][:, 2, 1] = 0.0  # the stopping candidate leaves the road (DAC) ...
+    scored["epdms"][:, 2] = 0.0
+    scored["off_drivable"][:, 0] = 1.0  # ... and PIE's BEV calls the following one off-road, wrongly
+    np.savez(runs / "candidates_t0" / "test_set.npz", **scored)
+    out = tmp_path / "known.json"
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1", "--known-failures"]) == 0
+    result = json.loads(out.read_text())
+    head = result["picks"]["head"]
+    assert head["known_nc"]["test_epdms"] == 90.0 and head["known_dac"]["test_epdms"] == 0.0  # rams: NC not known
+    assert head["known_multiplicative"]["test_epdms"] == 90.0
+    # the box veto leaves only the stopping candidate, off-road; knowing DAC too vetoes all: the head's pick stays
+    assert head["cv_lead_brake"]["test_epdms"] == 0.0 and result["all_vetoed_scenes"]["cv_lead_brake+known_dac"] == 8
+    assert head["bev_off_drivable"]["test_epdms"] == 0.0  # the wrong off-road call removes the good candidate
+    pr = result["precision_recall"]
+    # follow (safe) and ram (NC) vetoed; the stopping candidate's DAC failure is not the boxes' to see
+    assert pr["cv_lead_brake"] == {"nc": [0.5, 1.0], "multiplicative": [0.5, 0.5]}
+    assert pr["bev_off_drivable"] == {"nc": [0.0, 0.0], "multiplicative": [0.0, 0.0]}
+    assert pr["known_multiplicative"] == {"nc": [0.5, 1.0], "multiplicative": [1.0, 1.0]}
+    assert bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1"]) == 0
+    assert "known_nc" not in json.loads(out.read_text())["picks"]["head"]
