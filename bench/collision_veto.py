@@ -88,6 +88,9 @@ def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n:
         ("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"),
         ("ddc", "driving_direction_compliance"), ("tlc", "traffic_light_compliance"))}
     known_map = fails["dac"] | fails["ddc"] | fails["tlc"]
+    if "off_drivable" not in scored:
+        raise SystemExit("the scored test set has no off_drivable (the BEV's off-road verdict): rerun the candidate "
+                         "step of bench/learning.py --candidate-oracle to rewrite runs/candidates_<label>/test_set.npz")
     off_road = np.asarray(scored["off_drivable"][:n]) > 0.5
     return {"known_nc": fails["nc"], "known_dac": fails["dac"], "known_nc_dac": fails["nc"] | fails["dac"],
             "known_multiplicative": fails["nc"] | known_map, "cv_lead_brake+known_dac": box_veto | fails["dac"],

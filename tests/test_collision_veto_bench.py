@@ -157,3 +157,7 @@ def test_vetoes_that_know_the_failures(tmp_path):
     assert pr["known_multiplicative"] == {"nc": [0.5, 1.0], "multiplicative": [1.0, 1.0]}
     assert bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1"]) == 0
     assert "known_nc" not in json.loads(out.read_text())["picks"]["head"]
+    del scored["off_drivable"]
+    np.savez(runs / "candidates_t0" / "test_set.npz", **scored)
+    with pytest.raises(SystemExit, match="off_drivable"):
+        bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1", "--known-failures"])
