@@ -84,13 +84,13 @@ def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n:
     BEV off-road verdict, each alone and with ``box_veto`` (the ``cv_lead_brake`` variant)."""
     from pie_agent.candidate_scorer import SUBSCORE_NAMES
 
+    if "off_drivable" not in scored:
+        raise SystemExit("the scored test set has no off_drivable (the BEV's off-road verdict): rerun the candidate "
+                         "step of bench/learning.py --candidate-oracle to rewrite runs/candidates_<label>/test_set.npz")
     fails = {short: scored["subscores"][:n][..., SUBSCORE_NAMES.index(name)] < 1.0 for short, name in (
         ("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"),
         ("ddc", "driving_direction_compliance"), ("tlc", "traffic_light_compliance"))}
     known_map = fails["dac"] | fails["ddc"] | fails["tlc"]
-    if "off_drivable" not in scored:
-        raise SystemExit("the scored test set has no off_drivable (the BEV's off-road verdict): rerun the candidate "
-                         "step of bench/learning.py --candidate-oracle to rewrite runs/candidates_<label>/test_set.npz")
     off_road = np.asarray(scored["off_drivable"][:n]) > 0.5
     return {"known_nc": fails["nc"], "known_dac": fails["dac"], "known_nc_dac": fails["nc"] | fails["dac"],
             "known_multiplicative": fails["nc"] | known_map, "cv_lead_brake+known_dac": box_veto | fails["dac"],
@@ -101,7 +101,13 @@ def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n:
 def precision_recall(veto: np.ndarray, subscores: np.ndarray) -> Dict[str, List[float]]:
     """[precision, recall] of a (N, K) veto against the candidates' real NC failures and against any real
     multiplicative failure (NC, DAC, DDC or TLC < 1; ``subscores`` (N, K, 8) in SUBSCORE_NAMES order)."""
-    truth = {"nc": subscores[..., 0] < 1.0, "multiplicative": subscores[..., :4].min(axis=-1) < 1.0}
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
+
+    multiplicative = [SUBSCORE_NAMES.index(name) for name in ("no_at_fault_collisions", "drivable_area_compliance",
+                                                              "driving_direction_compliance",
+                                                              "traffic_light_compliance")]
+    truth = {"nc": subscores[..., multiplicative[0]] < 1.0,
+             "multiplicative": subscores[..., multiplicative].min(axis=-1) < 1.0}
     return {name: [round(float((veto & fails).sum() / max(int(veto.sum()), 1)), 4),
                    round(float((veto & fails).sum() / max(int(fails.sum()), 1)), 4)] for name, fails in truth.items()}
 
@@ -221,6 +227,9 @@ def main(argv: List[str] = None) -> int:
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "collision_veto.json"))
     args = parser.parse_args(argv)
     check_perception_arguments(args)
+    if args.true_vehicles and (args.lidar_velocity_search is not None or args.lidar_velocity_refine):
+        raise SystemExit("--true-vehicles takes the log's true velocities: --lidar-velocity-search / "
+                         "--lidar-velocity-refine choose PIE's boxes' and cannot go with it")
     if not (np.isfinite(args.lead_brake) and args.lead_brake > 0.0) or args.scenes < 0:
         raise SystemExit(f"--lead-brake {args.lead_brake} must be a finite deceleration > 0, --scenes {args.scenes} "
                          ">= 0")

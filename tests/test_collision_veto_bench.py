@@ -80,7 +80,7 @@ def test_the_veto_bench_end_to_end(tmp_path):
 def test_bad_options_are_refused(tmp_path):
     bench = bench_module("collision_veto")
     for bad in (["--threshold", "1.5"], ["--lead-brake", "0"], ["--lead-brake", "nan"],
-                ["--lidar-velocity-refine", "1"]):
+                ["--lidar-velocity-refine", "1"], ["--true-vehicles", "--lidar-velocity-search", "5"]):
         with pytest.raises(SystemExit):
             bench.main(["--work", str(tmp_path), *bad])
     runs = _work_folder(tmp_path, n=2)
