@@ -79,17 +79,25 @@ def vetoes(work: Path, scored: Dict[str, np.ndarray], kept: Optional[Dict[str, n
     return out
 
 
+MULTIPLICATIVE = {"nc": "no_at_fault_collisions", "dac": "drivable_area_compliance",
+                  "ddc": "driving_direction_compliance", "tlc": "traffic_light_compliance"}
+
+
+def real_failures(subscores: np.ndarray) -> Dict[str, np.ndarray]:
+    """(N, K) bool per :data:`MULTIPLICATIVE` short name: the candidate really fails that metric (``subscores``
+    (N, K, 8) in SUBSCORE_NAMES order, from the scoring)."""
+    from pie_agent.candidate_scorer import SUBSCORE_NAMES
+
+    return {short: subscores[..., SUBSCORE_NAMES.index(name)] < 1.0 for short, name in MULTIPLICATIVE.items()}
+
+
 def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n: int) -> Dict[str, np.ndarray]:
     """(N, K) bool per name: vetoes that know the candidates' real multiplicative failures (privileged), and PIE's
     BEV off-road verdict, each alone and with ``box_veto`` (the ``cv_lead_brake`` variant)."""
-    from pie_agent.candidate_scorer import SUBSCORE_NAMES
-
     if "off_drivable" not in scored:
         raise SystemExit("the scored test set has no off_drivable (the BEV's off-road verdict): rerun the candidate "
                          "step of bench/learning.py --candidate-oracle to rewrite runs/candidates_<label>/test_set.npz")
-    fails = {short: scored["subscores"][:n][..., SUBSCORE_NAMES.index(name)] < 1.0 for short, name in (
-        ("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"),
-        ("ddc", "driving_direction_compliance"), ("tlc", "traffic_light_compliance"))}
+    fails = real_failures(scored["subscores"][:n])
     known_map = fails["dac"] | fails["ddc"] | fails["tlc"]
     off_road = np.asarray(scored["off_drivable"][:n]) > 0.5
     return {"known_nc": fails["nc"], "known_dac": fails["dac"], "known_nc_dac": fails["nc"] | fails["dac"],
@@ -98,18 +106,12 @@ def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n:
             "cv_lead_brake+bev_off_drivable": box_veto | off_road}
 
 
-def precision_recall(veto: np.ndarray, subscores: np.ndarray) -> Dict[str, List[float]]:
+def precision_recall(veto: np.ndarray, fails: Dict[str, np.ndarray]) -> Dict[str, List[float]]:
     """[precision, recall] of a (N, K) veto against the candidates' real NC failures and against any real
-    multiplicative failure (NC, DAC, DDC or TLC < 1; ``subscores`` (N, K, 8) in SUBSCORE_NAMES order)."""
-    from pie_agent.candidate_scorer import SUBSCORE_NAMES
-
-    multiplicative = [SUBSCORE_NAMES.index(name) for name in ("no_at_fault_collisions", "drivable_area_compliance",
-                                                              "driving_direction_compliance",
-                                                              "traffic_light_compliance")]
-    truth = {"nc": subscores[..., multiplicative[0]] < 1.0,
-             "multiplicative": subscores[..., multiplicative].min(axis=-1) < 1.0}
-    return {name: [round(float((veto & fails).sum() / max(int(veto.sum()), 1)), 4),
-                   round(float((veto & fails).sum() / max(int(fails.sum()), 1)), 4)] for name, fails in truth.items()}
+    multiplicative failure (``fails``: :func:`real_failures`)."""
+    truth = {"nc": fails["nc"], "multiplicative": np.any(list(fails.values()), axis=0)}
+    return {name: [round(float((veto & wrong).sum() / max(int(veto.sum()), 1)), 4),
+                   round(float((veto & wrong).sum() / max(int(wrong.sum()), 1)), 4)] for name, wrong in truth.items()}
 
 
 def rankers(work: Path, label: str, scored: Dict[str, np.ndarray], n: int) -> Dict[str, np.ndarray]:
@@ -169,6 +171,7 @@ def evaluate(args) -> Dict[str, Any]:
     if args.known_failures:
         vetoed.update(known_failure_vetoes(test, vetoed["cv_lead_brake"], n))
     tokens, rows, epdms = [str(t) for t in test["tokens"][:n]], np.arange(n), test["epdms"][:n]
+    fails = real_failures(test["subscores"][:n])
     nc = test["subscores"][:n][..., SUBSCORE_NAMES.index("no_at_fault_collisions")]
     ep = test["subscores"][:n][..., SUBSCORE_NAMES.index("ego_progress")]
     report: Dict[str, Any] = {}
@@ -202,7 +205,7 @@ def evaluate(args) -> Dict[str, Any]:
             "boxes": "true_vehicles (privileged)" if args.true_vehicles else "pie_dense",
             "veto_seconds": seconds, "vetoed_share": {name: round(float(v.mean()), 4) for name, v in vetoed.items()},
             "all_vetoed_scenes": {name: int(v.all(axis=1).sum()) for name, v in vetoed.items()},
-            "precision_recall": {name: precision_recall(v, test["subscores"][:n]) for name, v in vetoed.items()},
+            "precision_recall": {name: precision_recall(v, fails) for name, v in vetoed.items()},
             "test_head_epdms": report["head"]["test_epdms"],
             "test_oracle_epdms": round(100 * float(epdms.max(axis=1).mean()), 2), "picks": report,
             "scorer_agreement": {"skipped": "--true-vehicles"} if args.true_vehicles
