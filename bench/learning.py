@@ -133,6 +133,7 @@ def main(argv=None) -> int:
     from pie_agent.pipeline_steps import StepRunner, finite_json, remove_paths
     from navsim_ext.training.weight_averaging import RAW_WEIGHTS_KEY
     from pie_agent.config import PIEConfig
+    from pie_agent.pipeline_train import cpu_has_bf16_kernels, cpu_model
 
     cfg = PipelineConfig(out=args.out, train_scenes=args.train_scenes, test_scenes=args.test_scenes, seed=args.seed,
                          image_size=args.image_size, test_maps=args.test_maps, sensor_frames=args.sensor_frames,
@@ -219,7 +220,9 @@ def main(argv=None) -> int:
                                                                          if not isinstance(v, dict)))
     print(runner.timing_table())
     result = {
-        "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+        "benchmark": "learning", "machine": {"cpus": os.cpu_count(), "cpu_model": cpu_model(),
+                                             "bf16_kernels": cpu_has_bf16_kernels(),
+                                             "platform": platform.platform(),
                                              "torch": torch.__version__, "python": platform.python_version(),
                                              # of this invocation; training's own is under training.<row>
                                              "load_average_start_end": [round(load_start[0], 2),

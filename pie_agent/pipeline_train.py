@@ -115,11 +115,30 @@ def training_precision(requested: str = "auto") -> str:
 
     if torch.cuda.is_available():
         return "16-mixed"
+    return "bf16-mixed" if cpu_has_bf16_kernels() else "32-true"
+
+
+def cpu_has_bf16_kernels() -> bool:
+    """Whether this CPU's oneDNN runs bf16 natively (AVX512-BF16 / AMX)."""
+    import torch
+
     try:
-        supported = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):  # older torch builds without the query
-        supported = False
-    return "bf16-mixed" if supported else "32-true"
+        return False
+
+
+def cpu_model() -> Optional[str]:
+    """The CPU's model name (Linux ``/proc/cpuinfo``), None where unreadable: training time per step differs by
+    3-4x between the machines this bench has run on, so a result names the one it ran on."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
 
 
 def ego_mlp_overrides(epochs: int) -> List[str]:
@@ -151,4 +170,4 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
 
 
 __all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
-           "pie_overrides", "training_precision", "PRECISIONS", "VAL_LOG_FRACTION", "FINAL_CHECKPOINT"]
+           "pie_overrides", "training_precision", "cpu_model", "cpu_has_bf16_kernels", "PRECISIONS", "VAL_LOG_FRACTION", "FINAL_CHECKPOINT"]

@@ -274,6 +274,25 @@ def test_pie_training_precision_is_resolved_and_validated(monkeypatch):
         PipelineConfig(out="x", pie_gradient_clip=-1)
 
 
+def test_results_name_the_cpu_and_its_bf16_kernels(monkeypatch, tmp_path):
+    import builtins
+
+    from pie_agent import pipeline_train
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    assert pipeline_train.cpu_has_bf16_kernels() is True
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
+    assert pipeline_train.cpu_has_bf16_kernels() is False
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 9B45\nflags\t: fpu\n")
+    real_open = builtins.open
+    monkeypatch.setattr(builtins, "open", lambda path, *a, **k: real_open(cpuinfo if path == "/proc/cpuinfo" else path,
+                                                                          *a, **k))
+    assert pipeline_train.cpu_model() == "AMD EPYC 9B45"
+    cpuinfo.unlink()  # unreadable: None, not an error
+    assert pipeline_train.cpu_model() is None
+
+
 def test_pie_ema_and_config_overrides_reach_the_hydra_tree_only_when_set(tmp_path):
     from hydra import compose, initialize_config_module
     from hydra.utils import instantiate
