@@ -4,9 +4,9 @@ A small synthetic world (``--scenes`` one-scene logs at the bench's image size) 
 folder, PIE's own feature and target builders turn its scenes into one batch of ``--batch`` samples, and the
 step the Lightning module runs (forward, ``pie_loss``, backward, AdamW) is timed ``--steps`` times after
 ``--warmup`` steps, the recipes round-robin: wall time of each phase, the forward of every top-level block
-(forward hooks), and the ``--top-ops`` operators with the most self CPU time over one profiled step
-(``torch.profiler``). It also times what the
-training data loader does per batch: reading the batch's cache files (gzip + pickle) and collating them.
+(forward hooks; means over the timed steps), and the ``--top-ops`` operators with the most self CPU time over one
+profiled step (``torch.profiler``). It also times what the training data loader does per batch: reading the
+batch's cache files (gzip + pickle) and collating them.
 Writes ``bench/results/training_step_profile_<--name>.json``. Numbers are of this machine and its load: compare
 recipes within one run of the script (``--compare``), never across machines.
 """

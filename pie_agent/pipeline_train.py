@@ -170,4 +170,5 @@ def pie_overrides(preset: str, anchors: str, lr: float, minutes: float, batch_si
 
 
 __all__ = ["training_cfg", "cache_features", "train", "last_checkpoint", "metrics_rows", "ego_mlp_overrides",
-           "pie_overrides", "training_precision", "cpu_model", "cpu_has_bf16_kernels", "PRECISIONS", "VAL_LOG_FRACTION", "FINAL_CHECKPOINT"]
+           "pie_overrides", "training_precision", "cpu_model", "cpu_has_bf16_kernels", "PRECISIONS",
+           "VAL_LOG_FRACTION", "FINAL_CHECKPOINT"]
