@@ -91,13 +91,14 @@ def real_failures(subscores: np.ndarray) -> Dict[str, np.ndarray]:
     return {short: subscores[..., SUBSCORE_NAMES.index(name)] < 1.0 for short, name in MULTIPLICATIVE.items()}
 
 
-def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, n: int) -> Dict[str, np.ndarray]:
-    """(N, K) bool per name: vetoes that know the candidates' real multiplicative failures (privileged), and PIE's
-    BEV off-road verdict, each alone and with ``box_veto`` (the ``cv_lead_brake`` variant)."""
+def known_failure_vetoes(scored: Dict[str, np.ndarray], box_veto: np.ndarray, fails: Dict[str, np.ndarray],
+                         n: int) -> Dict[str, np.ndarray]:
+    """(N, K) bool per name: vetoes that know the candidates' real multiplicative failures (privileged; ``fails``:
+    :func:`real_failures` of the first ``n`` scenes), and PIE's BEV off-road verdict, each alone and with
+    ``box_veto`` (the ``cv_lead_brake`` variant)."""
     if "off_drivable" not in scored:
         raise SystemExit("the scored test set has no off_drivable (the BEV's off-road verdict): rerun the candidate "
                          "step of bench/learning.py --candidate-oracle to rewrite runs/candidates_<label>/test_set.npz")
-    fails = real_failures(scored["subscores"][:n])
     known_map = fails["dac"] | fails["ddc"] | fails["tlc"]
     off_road = np.asarray(scored["off_drivable"][:n]) > 0.5
     return {"known_nc": fails["nc"], "known_dac": fails["dac"], "known_nc_dac": fails["nc"] | fails["dac"],
@@ -168,10 +169,10 @@ def evaluate(args) -> Dict[str, Any]:
     started = time.perf_counter()
     vetoed = vetoes(work, test, kept, args.threshold, args.lead_brake, n)
     seconds = round(time.perf_counter() - started, 1)
-    if args.known_failures:
-        vetoed.update(known_failure_vetoes(test, vetoed["cv_lead_brake"], n))
-    tokens, rows, epdms = [str(t) for t in test["tokens"][:n]], np.arange(n), test["epdms"][:n]
     fails = real_failures(test["subscores"][:n])
+    if args.known_failures:
+        vetoed.update(known_failure_vetoes(test, vetoed["cv_lead_brake"], fails, n))
+    tokens, rows, epdms = [str(t) for t in test["tokens"][:n]], np.arange(n), test["epdms"][:n]
     nc = test["subscores"][:n][..., SUBSCORE_NAMES.index("no_at_fault_collisions")]
     ep = test["subscores"][:n][..., SUBSCORE_NAMES.index("ego_progress")]
     report: Dict[str, Any] = {}

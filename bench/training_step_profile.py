@@ -21,10 +21,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import torch
 import yaml
+from torch.utils.data import default_collate
 from tqdm import tqdm
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -60,56 +61,40 @@ def make_world(root: Path, scenes: int, image_size: str, seed: int) -> Path:
     return root
 
 
-def build_samples(agent: PIEAgent, world: Path) -> List[Dict[str, Dict[str, torch.Tensor]]]:
-    """Every scene of ``world`` through the agent's builders -> [{"features": ..., "targets": ...}]."""
+def recipe_dataset(config: PIEConfig, world: Path, cache: Path):
+    """The world's scenes through PIE's builders into a feature cache at ``cache``, as training caches them
+    (``navsim_ext.training.dataset.Dataset``; reading a sample back is the data loader's work)."""
     from navsim_ext.common.map_api import clear_map_cache
     from navsim_ext.compat import SceneFilter, SceneLoader
+    from navsim_ext.training.dataset import Dataset
 
+    agent = PIEAgent(config=config)
     os.environ["NUPLAN_MAPS_ROOT"] = str(world / "maps")
     clear_map_cache()
     scene_filter = SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1, has_route=False)
     loader = SceneLoader(world / "navsim_logs" / "synthetic", world / "sensor_blobs" / "synthetic", scene_filter,
                          sensor_config=agent.get_sensor_config())
-    samples = []
-    for token in loader.tokens:
-        scene = loader.get_scene_from_token(token)
-        agent_input = scene.get_agent_input()
-        features: Dict[str, torch.Tensor] = {}
-        for builder in agent.get_feature_builders():
-            features.update(builder.compute_features(agent_input))
-        targets: Dict[str, torch.Tensor] = {}
-        for builder in agent.get_target_builders():
-            targets.update(builder.compute_targets(scene))
-        samples.append({"features": features, "targets": targets})
-    return samples
+    return Dataset(loader, agent.get_feature_builders(), agent.get_target_builders(), cache_path=str(cache),
+                   show_progress=False)
 
 
-def collate(samples: Sequence[Dict[str, torch.Tensor]]) -> Dict[str, torch.Tensor]:
-    return {key: torch.stack([sample[key] for sample in samples]) for key in samples[0]}
+def load_batch(dataset, batch: int) -> Tuple[Dict[str, torch.Tensor], Dict[str, torch.Tensor]]:
+    """The first ``batch`` samples read from the cache and collated as the training DataLoader does."""
+    return default_collate([dataset[index] for index in range(batch)])
 
 
-def time_loading(samples: Sequence[Dict[str, Dict[str, torch.Tensor]]], batch: int, folder: Path) -> Dict[str, float]:
-    """Write the samples as the feature cache does (gzip level 1 + pickle), then time reading and collating one
-    batch of them, the data loader's work per step; and the bytes per sample."""
-    from navsim_ext.training.feature_cache import dump_feature_target_to_pickle, load_feature_target_from_pickle
-
-    paths = []
-    for index, sample in enumerate(samples[:batch]):
-        for part in ("features", "targets"):
-            path = folder / f"{index}_{part}.gz"
-            dump_feature_target_to_pickle(path, sample[part])
-            paths.append(path)
+def time_loading(dataset, batch: int) -> Dict[str, float]:
+    """Reading and collating one batch from the cache (median of 3), and the bytes of a sample on disk (mean over
+    the cached scenes) and in memory."""
     times = []
     for _ in range(3):
         start = time.perf_counter()
-        loaded = [load_feature_target_from_pickle(path) for path in paths]
-        collate(loaded[0::2]), collate(loaded[1::2])
+        features, targets = load_batch(dataset, batch)
         times.append((time.perf_counter() - start) * 1e3)
-    size = sum(path.stat().st_size for path in paths) / len(paths) * 2
-    raw = sum(t.numel() * t.element_size() for sample in samples[:batch] for part in sample.values()
-              for t in part.values()) / len(paths) * 2
-    return {"load_collate_ms_median": statistics.median(times), "cache_bytes_per_sample": int(size),
-            "raw_bytes_per_sample": int(raw)}
+    files = [path.stat().st_size for path in Path(dataset.cache_path).rglob("*.gz")]
+    raw = sum(t.numel() * t.element_size() for part in (features, targets) for t in part.values()) / batch
+    return {"load_collate_ms_median": statistics.median(times),
+            "cache_bytes_per_sample": int(sum(files) / len(dataset)), "raw_bytes_per_sample": int(raw)}
 
 
 class BlockTimer:
@@ -145,18 +130,14 @@ class RecipeStep:
 
     PHASES = ("forward", "loss", "backward", "optimiser", "step")
 
-    def __init__(self, overrides: Dict[str, Any], world: Path, batch: int, bf16: bool = False,
-                 preset: str = "small") -> None:
-        self.overrides, self.bf16 = overrides, bf16
-        self.config = getattr(PIEConfig, preset)(**overrides)
-        agent = PIEAgent(config=self.config)
-        self.samples = build_samples(agent, world)
-        if len(self.samples) < batch:
-            raise ValueError(f"--scenes gave {len(self.samples)} samples, fewer than --batch {batch}")
-        self.batch = batch
-        self.features = collate([s["features"] for s in self.samples[:batch]])
-        self.targets = collate([s["targets"] for s in self.samples[:batch]])
-        self.model = agent.model.train()
+    def __init__(self, overrides: Dict[str, Any], config: PIEConfig, dataset, batch: int, bf16: bool = False) -> None:
+        from pie_agent.model.pie import PIEModel
+
+        if len(dataset) < batch:
+            raise ValueError(f"--scenes gave {len(dataset)} samples, fewer than --batch {batch}")
+        self.overrides, self.config, self.dataset, self.batch, self.bf16 = overrides, config, dataset, batch, bf16
+        self.features, self.targets = load_batch(dataset, batch)
+        self.model = PIEModel(config).train()
         self.optimiser = torch.optim.AdamW(self.model.parameters(), lr=self.config.lr,
                                            weight_decay=self.config.weight_decay)
         self.phases: Dict[str, List[float]] = {name: [] for name in self.PHASES}
@@ -190,7 +171,7 @@ class RecipeStep:
             for name, (a, b) in zip(self.PHASES, ((t0, t1), (t1, t2), (t2, t3), (t3, t4), (t0, t4))):
                 self.phases[name].append((b - a) * 1e3)
 
-    def report(self, work: Path, top_ops: int = 15) -> Dict[str, Any]:
+    def report(self, top_ops: int = 15) -> Dict[str, Any]:
         """The timings so far, the ``top_ops`` operators of one profiled step (0: no profiled step; reading the
         profiler's trace costs seconds) and the data-loading cost."""
         from torch.profiler import ProfilerActivity, profile
@@ -212,7 +193,7 @@ class RecipeStep:
             "step_ms": [round(v, 1) for v in self.phases["step"]],
             "forward_blocks_ms": {name: round(ms, 1) for name, ms in sorted(blocks.items(), key=lambda kv: -kv[1])},
             "top_ops_self_cpu_ms": {op.key: round(op.self_cpu_time_total / 1e3, 1) for op in ops},
-            "data_loading": time_loading(self.samples, self.batch, work),
+            "data_loading": time_loading(self.dataset, self.batch),
         }
 
 
@@ -220,16 +201,18 @@ def profile_recipes(recipes: Dict[str, Dict[str, Any]], world: Path, batch: int,
                     work: Path, preset: str = "small", top_ops: int = 15) -> Dict[str, Dict[str, Any]]:
     """Every recipe ({name: {"overrides", "bf16"}}) stepped round-robin - A, B, C, A, B, C, ... - so that the
     machine's changing load (it moves a step by ~30 % here) falls on all of them alike; then each reported."""
-    runs = {name: RecipeStep(spec["overrides"], world, batch, spec["bf16"], preset) for name, spec in recipes.items()}
+    datasets: Dict[str, Any] = {}  # one cache per distinct overrides: a recipe's two precisions share it
+    runs = {}
+    for name, spec in recipes.items():
+        config = getattr(PIEConfig, preset)(**spec["overrides"])
+        key = json.dumps(spec["overrides"], sort_keys=True)
+        if key not in datasets:
+            datasets[key] = recipe_dataset(config, world, work / f"cache_{len(datasets)}")
+        runs[name] = RecipeStep(spec["overrides"], config, datasets[key], batch, spec["bf16"])
     for index in tqdm(range(warmup + steps), desc="round-robin steps"):
         for run in runs.values():
             run.step(record=index >= warmup)
-    reports = {}
-    for name, run in runs.items():
-        folder = work / name
-        folder.mkdir(parents=True)
-        reports[name] = run.report(folder, top_ops)
-    return reports
+    return {name: run.report(top_ops) for name, run in runs.items()}
 
 
 def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
