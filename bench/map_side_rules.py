@@ -125,8 +125,13 @@ def evaluate(args) -> Dict[str, Any]:
     from navsim_ext.evaluation.compare import paired_score_difference
     from pie_agent.candidate_scorer import SUBSCORE_NAMES, load_scorer
 
+    work = Path(args.work)
+    scored = work / "runs" / f"candidates_{args.label}" / "test_set.npz"
+    if not scored.is_file():  # self_scoring's worlds are made from this set: without it there are none to read
+        raise SystemExit(f"{scored}: no scored test set - run bench/learning.py --candidate-oracle and "
+                         "bench/self_scoring.py on that folder first")
     _, sets = scored_sets(args)
-    test, work = sets["test"], Path(args.work)
+    test = sets["test"]
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
     tag = decode_tag(None, args.lidar_velocity_search, args.lidar_velocity_refine)
     path = worlds_path(work, args.label, "metric_cache_v2", HEADS[args.boxes], args.threshold, n, tag)

@@ -85,8 +85,10 @@ def test_the_bench_end_to_end_on_self_scorings_worlds(tmp_path):
     from pie_agent.candidate_scorer import fit_scorer, save_scorer
 
     bench = _bench()
-    runs = _work_folder(tmp_path)
     out = tmp_path / "map.json"
+    with pytest.raises(SystemExit, match="no scored test set"):
+        bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1"])
+    runs = _work_folder(tmp_path)
     with pytest.raises(SystemExit, match="no stored worlds.*self_scoring"):
         bench.main(["--work", str(tmp_path), "--out", str(out), "--threads", "1"])
     assert bench_module("self_scoring").main(["--work", str(tmp_path), "--out", str(tmp_path / "s.json"),
