@@ -52,7 +52,8 @@ MAP_TERMS = ("dac", "ddc", "tlc", "lk")
 def compose_epdms(terms: Mapping[str, np.ndarray]) -> np.ndarray:
     """EPDMS from its eight sub-scores, each (N, K) (keys: :data:`MULTIPLICATIVE` + :data:`WEIGHTED`) -> (N, K):
     the product of the multiplicative terms times the weighted mean of EP, TTC, LK and HC with the scorer's weights
-    (``PDMScorerConfig.weighted_metrics_array``; EC is not part of the scorer's score)."""
+    (``PDMScorerConfig.weighted_metrics_array``; EC is not part of the scorer's score - which is why this is not
+    :func:`pie_agent.candidate_scorer.composed_epdms`: the re-ranker's composition counts EC as 1)."""
     from navsim_ext.pdm.config import PDMScorerConfig
 
     weights = PDMScorerConfig().weighted_metrics_array[:4]
@@ -61,15 +62,16 @@ def compose_epdms(terms: Mapping[str, np.ndarray]) -> np.ndarray:
     return product * weighted
 
 
+def world_terms(world: np.ndarray) -> Dict[str, np.ndarray]:
+    """A world's rows (N, K, len(WORLD_KEYS)) -> {sub-score name: (N, K)} for :func:`compose_epdms` (NaN as 0)."""
+    return {name: np.nan_to_num(world[..., WORLD_KEYS.index(name)]) for name in MULTIPLICATIVE + WEIGHTED}
+
+
 def rule_scores(cv: np.ndarray, lead: np.ndarray, replace: Mapping[str, np.ndarray]) -> np.ndarray:
     """The rule's score (N, K): the mean over the two worlds' rows (N, K, len(WORLD_KEYS)) of the EPDMS recomposed
     with the terms in ``replace`` (short name -> (N, K), the same in both worlds) instead of the worlds' own."""
-    total = 0.0
-    for world in (cv, lead):
-        terms = {name: np.nan_to_num(world[..., WORLD_KEYS.index(name)]) for name in MULTIPLICATIVE + WEIGHTED}
-        terms.update({SHORT[key]: value for key, value in replace.items()})
-        total = total + compose_epdms(terms)
-    return 0.5 * total
+    replaced = {SHORT[key]: value for key, value in replace.items()}
+    return 0.5 * sum(compose_epdms({**world_terms(world), **replaced}) for world in (cv, lead))
 
 
 def auc(score: np.ndarray, positive: np.ndarray) -> float:
@@ -119,7 +121,6 @@ def predicted_subscores(path: Path, features: np.ndarray) -> Dict[str, np.ndarra
 def evaluate(args) -> Dict[str, Any]:
     import torch
 
-    from bench.candidate_scorer_variants import scored_sets
     from bench.perception_files import HEADS
     from bench.self_scoring import worlds_path
     from navsim_ext.evaluation.compare import paired_score_difference
@@ -130,8 +131,9 @@ def evaluate(args) -> Dict[str, Any]:
     if not scored.is_file():  # self_scoring's worlds are made from this set: without it there are none to read
         raise SystemExit(f"{scored}: no scored test set - run bench/learning.py --candidate-oracle and "
                          "bench/self_scoring.py on that folder first")
-    _, sets = scored_sets(args)
-    test = sets["test"]
+    torch.set_num_threads(args.threads)
+    with np.load(scored) as saved:  # the test set alone: the training scenes are not read here
+        test = {key: saved[key] for key in saved.files}
     n = len(test["epdms"]) if not args.scenes else min(args.scenes, len(test["epdms"]))
     tag = decode_tag(None, args.lidar_velocity_search, args.lidar_velocity_refine)
     path = worlds_path(work, args.label, "metric_cache_v2", HEADS[args.boxes], args.threshold, n, tag)
@@ -161,7 +163,7 @@ def evaluate(args) -> Dict[str, Any]:
         cv, lead = worlds[f"{source}_cv"], worlds[f"{source}_lead_brake"]
         for world in (cv, lead):  # the recomposition must be the scorer's own score
             own = np.nan_to_num(world[..., WORLD_KEYS.index("pdm_score")])
-            worst = max(worst, float(np.abs(rule_scores(world, world, {}) - own).max()))
+            worst = max(worst, float(np.abs(compose_epdms(world_terms(world)) - own).max()))
         for name, value in rule_variants(cv, lead, predicted, off).items():
             chosen[f"{source}_{name}"] = np.argmax(value + 1e-6 * scores, axis=1)  # ties: the head's score
     if worst > 1e-9:
@@ -197,10 +199,13 @@ def evaluate(args) -> Dict[str, Any]:
 
 
 def main(argv: List[str] = None) -> int:
-    from bench.candidate_scorer_variants import work_folder_arguments, write_result
+    from bench.candidate_scorer_variants import write_result
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    work_folder_arguments(parser)
+    parser.add_argument("--work", required=True, help="the --out folder of a bench/learning.py --candidate-oracle run "
+                        "that bench/self_scoring.py has run on")
+    parser.add_argument("--label", default="t0", help="which inference's candidates (t<start>)")
+    parser.add_argument("--threads", type=int, default=2)
     perception_arguments(parser)
     parser.add_argument("--boxes", choices=("dense", "query"), default="dense", help="whose boxes the worlds hold")
     parser.add_argument("--sources", default="perceived_own_path,perceived,true",
