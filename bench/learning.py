@@ -113,6 +113,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="also train and score PIE with the Transfuser MLP head instead of the diffusion head "
                         "(same preset, budget and cache)")
     p.add_argument("--result-name", default="learning")
+    p.add_argument("--allow-rerun", action="store_true",
+                   help="run even if bench/results/ already holds a result of this recipe and --pie-seed (the bench is "
+                        "deterministic: the same recipe, seed and precision reproduce every row; e.g. to check that "
+                        "on a new machine)")
     return p.parse_args(argv)
 
 
@@ -122,6 +126,22 @@ def parse_starts(text: str, flag: str) -> List[int]:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"{flag} {text!r}: expected comma-separated integers (inference start timesteps)") from None
+
+
+def refuse_rerun(args: argparse.Namespace) -> None:
+    """SystemExit naming the committed results of this recipe, --pie-seed and precision, if there are any (other than
+    the file this run writes, so a resumed run reports again): a repeat costs the full budget and measures nothing."""
+    from learning_recipe import earlier_runs
+    from pie_agent.pipeline_train import training_precision
+
+    defaults = vars(parse_args(["--out", args.out]))
+    found = earlier_runs(vars(args), defaults, RESULTS, training_precision(args.pie_precision),
+                         skip=RESULTS / f"{args.result_name}.json")
+    if found:
+        seed = 0 if args.pie_seed is None else args.pie_seed
+        raise SystemExit(f"{', '.join(found)}: already a result of this recipe with --pie-seed {seed}; a rerun "
+                         "reproduces it (session 33's repeat of a seed matched every row). Pass another --pie-seed for a new draw (bench/seed_spread.py "
+                         "averages them), or --allow-rerun to repeat it on purpose")
 
 
 def main(argv=None) -> int:
@@ -161,6 +181,8 @@ def main(argv=None) -> int:
         if getattr(args, flag) and not args.candidate_oracle:
             raise ValueError(f"--{flag.replace('_', '-')} feeds --candidate-oracle's re-ranker: pass "
                              "--candidate-oracle too")
+    if not args.allow_rerun:
+        refuse_rerun(args)
     extra_steps = (1 + (1 if starts else 0) + ema + args.drivable_check + 2 * args.candidate_oracle + args.collision_veto
                    + (args.scorer_world_scenes > 0)
                    + 2 * args.mlp_head_ablation + (curve_every > 0)

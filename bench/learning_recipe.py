@@ -1,0 +1,50 @@
+"""What makes two ``bench/learning.py`` runs the same experiment: their recipe (every argument but where the run
+writes and PIE's training seed) and the seed. Shared by ``bench/learning.py`` (which refuses to redo a committed
+run by accident) and ``bench/seed_spread.py`` (which averages one recipe over seeds)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional
+
+# Where a run wrote, not what it measured: free to differ between the seeds of one recipe.
+NOT_THE_RECIPE = ("out", "result_name", "fresh", "workers", "pie_seed", "allow_rerun")
+
+
+def recipe_of(args: Mapping[str, Any], defaults: Mapping[str, Any]) -> Dict[str, Any]:
+    """The arguments that define the recipe: every argument but :data:`NOT_THE_RECIPE`; one a result does not record
+    (written before the option existed) as ``defaults`` says, which is what that run ran with."""
+    keys = (set(args) | set(defaults)) - set(NOT_THE_RECIPE)
+    return {key: args.get(key, defaults.get(key)) for key in sorted(keys)}
+
+
+def seed_of(args: Mapping[str, Any]) -> int:
+    """PIE's training seed of a run (``--pie-seed``; None is default_training.yaml's 0)."""
+    return 0 if args.get("pie_seed") is None else int(args["pie_seed"])
+
+
+def trained_precision(result: Mapping[str, Any]) -> Optional[str]:
+    """The Lightning precision PIE trained in (``training.pie.precision``), None where the result predates it:
+    ``--pie-precision auto`` resolves per machine, so the same arguments are another run on another CPU."""
+    return ((result.get("training") or {}).get("pie") or {}).get("precision")
+
+
+def earlier_runs(args: Mapping[str, Any], defaults: Mapping[str, Any], results: Path, precision: Optional[str],
+                 skip: Optional[Path] = None) -> List[str]:
+    """The ``learning*.json`` results under ``results`` (but ``skip``: the file this run will write) of the same
+    recipe, seed and - where both are known - training precision as ``args``."""
+    wanted, seed, found = recipe_of(args, defaults), seed_of(args), []
+    for path in sorted(Path(results).glob("learning*.json")):
+        if skip is not None and path.resolve() == Path(skip).resolve():
+            continue
+        try:
+            result = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue  # not ours to judge here; bench/seed_spread.py names a broken file
+        if result.get("benchmark") != "learning" or "args" not in result:
+            continue
+        earlier = trained_precision(result)
+        if recipe_of(result["args"], defaults) == wanted and seed_of(result["args"]) == seed and \
+                (precision is None or earlier is None or earlier == precision):
+            found.append(str(path))
+    return found

@@ -1,0 +1,182 @@
+"""One recipe of ``bench/learning.py`` over several PIE training seeds: every row's mean, spread and interval.
+
+A single learning run is one draw of PIE's training seed, and the seed moves the agent row by several points
+(docs/learning_bench.md). This script reads the result JSONs of runs that differ only in ``--pie-seed`` (and in
+where they wrote: ``--out``, ``--result-name``, ``--fresh``, ``--workers``), refuses any other difference in their
+arguments or in the precision PIE trained in (an argument an older file does not record counts as
+``bench/learning.py``'s default), and reports per row:
+the value of each seed, the mean, the sample standard deviation across seeds, the range and the 95 % t-interval of
+the recipe's mean - how far the recipe, not one run, is from the goal (the human's EPDMS minus 5).
+
+The arguments do not pin the code: runs of different sessions may differ in code paths no argument switches. A
+rerun of a seed is the evidence that they do not (session 33's repeat of session 20's seed-1 run matched every row).
+Two files of the same seed are a rerun, not a second draw: the first is used, and the report says by how much the
+others differ from it (0 when the bench reproduced itself).
+
+    python bench/seed_spread.py bench/results/learning_bev_radius64.json \\
+        bench/results/learning_bev_radius64_pie_seed1.json bench/results/learning_bev_radius64_seed2.json \\
+        --out bench/results/seed_spread_bev_radius64.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from learning_recipe import recipe_of, seed_of, trained_precision  # noqa: E402
+
+SCORE_SECTIONS = ("scores", "reference_rows", "ablations")  # {row: {"EPDMS": {...}, "PDMS": {...}}}
+SELECTION_KEYS = ("oracle", "head", "learned", "learned_ensemble", "learned_hc_gate", "learned_ensemble_hc_gate")
+GOAL_MARGIN = 5.0  # the issue's goal: the agent row within 5 EPDMS points of the human log replay
+
+
+def learning_defaults() -> Dict[str, Any]:
+    """``bench/learning.py``'s argument defaults (what a result written before an option existed ran with)."""
+    from learning import parse_args
+
+    return vars(parse_args(["--out", "unused"]))
+
+
+def rows_of(result: Mapping[str, Any], label: str) -> Dict[str, float]:
+    """Every row of one learning result, in percent: ``<row>/EPDMS``, ``<row>/PDMS`` and the EPDMS sub-scores
+    (``<row>/EPDMS/<name>``) of the score sections, the candidate selection's picks (``selection/<key>``,
+    ``selection/learned_fit_seed_mean``), the A-Head's test accuracy and the agent head's validation recall."""
+    rows: Dict[str, float] = {}
+    for section in SCORE_SECTIONS:
+        for name, metrics in (result.get(section) or {}).items():
+            for metric in ("EPDMS", "PDMS"):
+                if metric not in metrics:
+                    continue
+                rows[f"{name}/{metric}"] = 100 * float(metrics[metric]["score"])
+                if metric == "EPDMS":
+                    for sub, value in metrics[metric]["subscores"].items():
+                        if value is not None:
+                            rows[f"{name}/EPDMS/{sub}"] = 100 * float(value)
+    selection = (result.get("candidate_selection") or {}).get(label) or {}
+    rows.update({f"selection/{key}": float(selection[key]) for key in SELECTION_KEYS if key in selection})
+    if "learned_fit_seeds" in selection:
+        rows["selection/learned_fit_seed_mean"] = float(selection["learned_fit_seeds"]["mean"])
+    head = (result.get("test") or {}).get("action_head") or {}
+    if "accuracy" in head:
+        rows["action_head/accuracy"] = 100 * float(head["accuracy"])
+    detection = (((result.get("trajectory_fit") or {}).get("pie") or {}).get("val_logs") or {}).get("agent_detection")
+    if detection and "recall" in detection:
+        rows["pie/val_agent_recall"] = 100 * float(detection["recall"])
+    return rows
+
+
+def spread(values: Sequence[float], confidence: float = 0.95) -> Dict[str, Any]:
+    """values (S,) of S >= 2 seeds, in percent -> mean, sample std (ddof 1), min, max and the t-interval of the mean
+    (Student's t with S - 1 degrees of freedom: wide for few seeds, as it should be), clipped to [0, 100]."""
+    from scipy.stats import t
+
+    n = len(values)
+    mean = sum(values) / n
+    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = float(t.ppf(0.5 + confidence / 2, n - 1)) * std / math.sqrt(n)
+    return {"values": [round(v, 2) for v in values], "mean": round(mean, 2), "std": round(std, 2),
+            "min": round(min(values), 2), "max": round(max(values), 2),  # a score's interval stops at 0 and 100
+            "low": round(max(mean - half, 0.0), 2), "high": round(min(mean + half, 100.0), 2),
+            "confidence": confidence}
+
+
+def load_runs(paths: Sequence[str], label: str) -> Tuple[Dict[int, Tuple[str, Dict[str, float]]], Dict[str, Any],
+                                                           List[Dict[str, Any]]]:
+    """The runs by seed (first file of each seed), the shared recipe, and the reruns compared with their first file.
+    Refuses a file that is not a learning result and any recipe difference, naming both files and the argument."""
+    defaults = learning_defaults()
+    by_seed: Dict[int, Tuple[str, Dict[str, float]]] = {}
+    recipe, first, reruns = None, None, []
+    for path in paths:
+        try:
+            result = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as error:
+            raise SystemExit(f"{path}: not a readable JSON result ({error})")
+        if "args" not in result or "scores" not in result:
+            raise SystemExit(f"{path}: not a bench/learning.py result (no 'args' / 'scores')")
+        this = {**recipe_of(result["args"], defaults), "trained_precision": trained_precision(result)}
+        if recipe is None:
+            recipe, first = this, path
+        if None in (recipe["trained_precision"], this["trained_precision"]):  # a result older than the record
+            this["trained_precision"] = recipe["trained_precision"]
+        differing = [key for key in recipe if recipe[key] != this[key]]
+        if differing:
+            shown = ", ".join(f"{key}: {recipe[key]!r} in {first} vs {this[key]!r}" for key in differing)
+            raise SystemExit(f"{path}: not the recipe of {first} ({shown}); only --pie-seed and the output may differ")
+        seed, rows = seed_of(result["args"]), rows_of(result, label)
+        if seed in by_seed:
+            earlier, earlier_rows = by_seed[seed]
+            shared = set(rows) & set(earlier_rows)
+            reruns.append({"file": path, "rerun_of": earlier, "seed": seed, "rows_compared": len(shared),
+                           "max_abs_difference": round(max((abs(rows[k] - earlier_rows[k]) for k in shared),
+                                                           default=0.0), 6)})
+            continue
+        by_seed[seed] = (path, rows)
+    if len(by_seed) < 2:
+        raise SystemExit(f"{', '.join(paths)}: {len(by_seed)} distinct PIE seed(s); a spread needs at least two")
+    return dict(sorted(by_seed.items())), recipe, reruns
+
+
+def evaluate(paths: Sequence[str], label: str = "t0", agent_row: str = "pie_t0_reranked/EPDMS") -> Dict[str, Any]:
+    """The spread of every row that each seed's file has (rows some files lack are listed, not averaged)."""
+    runs, recipe, reruns = load_runs(paths, label)
+    per_seed = [rows for _, rows in runs.values()]
+    shared = [key for key in per_seed[0] if all(key in rows for rows in per_seed)]
+    missing = sorted(set().union(*per_seed) - set(shared))
+    rows = {key: spread([rows[key] for rows in per_seed]) for key in shared}
+    report: Dict[str, Any] = {"benchmark": "seed_spread", "files": {str(seed): path for seed, (path, _) in runs.items()},
+                              "seeds": list(runs), "recipe": recipe, "label": label, "reruns": reruns,
+                              "rows": rows, "rows_not_in_every_file": missing}
+    if agent_row in rows and "human/EPDMS" in rows:
+        goal = rows["human/EPDMS"]["mean"] - GOAL_MARGIN
+        agent = rows[agent_row]
+        report["goal"] = {"row": agent_row, "goal_epdms": round(goal, 2),
+                          "seeds_at_or_above": sum(v >= goal for v in agent["values"]),
+                          "mean_minus_goal": round(agent["mean"] - goal, 2),
+                          "interval_reaches_goal": agent["high"] >= goal}
+    return report
+
+
+def table(report: Mapping[str, Any]) -> str:
+    """The headline rows (aggregates and picks, not the sub-scores) as text."""
+    seeds = report["seeds"]
+    lines = [f"{'row':<38}" + "".join(f"{'seed ' + str(s):>9}" for s in seeds)
+             + f"{'mean':>8}{'std':>7}{'95 % of the mean':>20}"]
+    for key, entry in report["rows"].items():
+        if key.count("/") > 1:
+            continue
+        lines.append(f"{key:<38}" + "".join(f"{v:>9.2f}" for v in entry["values"])
+                     + f"{entry['mean']:>8.2f}{entry['std']:>7.2f}{'[' + format(entry['low'], '.2f') + ', ' + format(entry['high'], '.2f') + ']':>20}")
+    if "goal" in report:
+        g = report["goal"]
+        lines.append(f"goal (human - {GOAL_MARGIN:g}): {g['goal_epdms']}; {g['row']}: {g['seeds_at_or_above']} of "
+                     f"{len(seeds)} seeds reach it, mean {g['mean_minus_goal']:+.2f}")
+    for rerun in report["reruns"]:
+        lines.append(f"rerun of seed {rerun['seed']}: {rerun['file']} vs {rerun['rerun_of']}: max difference "
+                     f"{rerun['max_abs_difference']:g} over {rerun['rows_compared']} rows")
+    return "\n".join(lines)
+
+
+def main(argv: List[str] = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("results", nargs="+", help="bench/learning.py result JSONs of one recipe, one per PIE seed")
+    parser.add_argument("--label", default="t0", help="which candidate selection's picks (t<start>)")
+    parser.add_argument("--agent-row", default="pie_t0_reranked/EPDMS", help="the row held against the goal")
+    parser.add_argument("--out", default=None, help="write the report JSON here")
+    args = parser.parse_args(argv)
+    report = evaluate(args.results, args.label, args.agent_row)
+    print(table(report))
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=1))
+        print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
