@@ -163,15 +163,55 @@ def table(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+PLOTTED = (("constant_velocity/EPDMS", "constant velocity"), ("ego_status_mlp/EPDMS", "ego-status MLP"),
+           ("pie/EPDMS", "PIE, paper inference (t = 8)"), ("pie_t0/EPDMS", "PIE, head's pick (t = 0)"),
+           ("pdm_closed/EPDMS", "PDM-Closed (privileged)"), ("pie_t0_reranked/EPDMS", "PIE re-ranked (agent row)"),
+           ("selection/learned_ensemble", "PIE, 3-fit re-ranker ensemble"), ("human/EPDMS", "human log replay"),
+           ("selection/oracle", "perfect selector, 20 candidates"))
+
+
+def plot(report: Mapping[str, Any], path: str) -> str:
+    """PNG: per headline row (:data:`PLOTTED`, those the report has) each seed's EPDMS as a dot, the mean as a bar
+    and the 95 % interval of the mean as a line, with the goal as a vertical line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [(key, name) for key, name in PLOTTED if key in report["rows"]]
+    fig, ax = plt.subplots(figsize=(8, 0.45 * len(shown) + 1.4))
+    for y, (key, _) in enumerate(shown):
+        entry = report["rows"][key]
+        ax.plot([entry["low"], entry["high"]], [y, y], color="0.6", lw=2, zorder=1)
+        ax.plot([entry["mean"]] * 2, [y - 0.3, y + 0.3], color="k", lw=2, zorder=2)
+        ax.scatter(entry["values"], [y] * len(entry["values"]), s=28, color="tab:blue", zorder=3)
+    if "goal" in report:
+        ax.axvline(report["goal"]["goal_epdms"], color="tab:red", ls="--", lw=1.2,
+                   label=f"goal: human - {GOAL_MARGIN:g} = {report['goal']['goal_epdms']:.1f}")
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_yticks(range(len(shown)), [name for _, name in shown], fontsize=8)
+    ax.set_xlabel("EPDMS (%), the same test scenes")
+    ax.set_title(f"one recipe, PIE training seeds {', '.join(map(str, report['seeds']))}\n"
+                 "dots: the seeds, bar: their mean, grey: 95 % interval of the mean", fontsize=9)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def main(argv: List[str] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", nargs="+", help="bench/learning.py result JSONs of one recipe, one per PIE seed")
     parser.add_argument("--label", default="t0", help="which candidate selection's picks (t<start>)")
     parser.add_argument("--agent-row", default="pie_t0_reranked/EPDMS", help="the row held against the goal")
     parser.add_argument("--out", default=None, help="write the report JSON here")
+    parser.add_argument("--png", default=None, help="write the headline rows' seeds, means and intervals as a PNG")
     args = parser.parse_args(argv)
     report = evaluate(args.results, args.label, args.agent_row)
     print(table(report))
+    if args.png:
+        print(f"-> {plot(report, args.png)}")
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
         print(f"-> {args.out}")

@@ -103,8 +103,9 @@ def test_committed_seed_runs_and_the_rerun_reproduce(tmp_path):
     """Session 33's rerun of seed 1 reproduces session 20's run row for row; the baselines share the world."""
     files = [str(RESULTS / name) for name in ("learning_bev_radius64.json", "learning_bev_radius64_pie_seed1.json",
                                               "learning_bev_radius64_seed1.json")]
-    out = tmp_path / "spread.json"
-    assert _bench().main(files + ["--out", str(out)]) == 0
+    out, png = tmp_path / "spread.json", tmp_path / "spread.png"
+    assert _bench().main(files + ["--out", str(out), "--png", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     report = json.loads(out.read_text())
     assert report["seeds"] == [0, 1] and report["reruns"][0]["max_abs_difference"] == 0.0
     assert report["reruns"][0]["rows_compared"] > 50
