@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 RESULTS = Path(__file__).resolve().parent / "results"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from code_version import code_version  # noqa: E402
 from learning_report import curve_report, scene_reports, selection_differences, table, token_scores  # noqa: E402
 from learning_rows import (fit_diagnosis, learning_curve, pdm_closed_row, pie_rows, train_mlp_head,  # noqa: E402
                            veto_rows)
@@ -146,6 +147,7 @@ def refuse_rerun(args: argparse.Namespace) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    version = code_version()  # at the start: the checkout may move on while a run takes its hour
     import torch
 
     from pie_agent.pipeline import CORE_STEPS, PipelineConfig, run_core
@@ -249,7 +251,7 @@ def main(argv=None) -> int:
                                              # of this invocation; training's own is under training.<row>
                                              "load_average_start_end": [round(load_start[0], 2),
                                                                         round(os.getloadavg()[0], 2)]},
-        "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
+        "code": version, "args": vars(args), "world": core["world"], "anchor_counts": core["anchors"]["counts"],
         "training": core["training"],
         "test": {k: v for k, v in core["test"].items() if k not in ("files", "test_tokens", "command_labels")},
         "scores": core["scores"], "reference_rows": reference, "ablations": ablation, "by_scene_label": by_label,

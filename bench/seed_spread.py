@@ -87,12 +87,13 @@ def spread(values: Sequence[float], confidence: float = 0.95) -> Dict[str, Any]:
 
 
 def load_runs(paths: Sequence[str], label: str) -> Tuple[Dict[int, Tuple[str, Dict[str, float]]], Dict[str, Any],
-                                                           List[Dict[str, Any]]]:
-    """The runs by seed (first file of each seed), the shared recipe, and the reruns compared with their first file.
+                                                           List[Dict[str, Any]], Dict[int, Any]]:
+    """The runs by seed (first file of each seed), the shared recipe, the reruns compared with their first file and
+    the code commit of each seed's run (``bench/code_version.py``; the arguments do not pin the code).
     Refuses a file that is not a learning result and any recipe difference, naming both files and the argument."""
     defaults = learning_defaults()
     by_seed: Dict[int, Tuple[str, Dict[str, float]]] = {}
-    recipe, first, reruns = None, None, []
+    recipe, first, reruns, commits = None, None, [], {}
     for path in paths:
         try:
             result = json.loads(Path(path).read_text())
@@ -118,20 +119,22 @@ def load_runs(paths: Sequence[str], label: str) -> Tuple[Dict[int, Tuple[str, Di
                                                            default=0.0), 6)})
             continue
         by_seed[seed] = (path, rows)
+        commits[seed] = (result.get("code") or {}).get("commit")  # None: a result older than the record
     if len(by_seed) < 2:
         raise SystemExit(f"{', '.join(paths)}: {len(by_seed)} distinct PIE seed(s); a spread needs at least two")
-    return dict(sorted(by_seed.items())), recipe, reruns
+    return dict(sorted(by_seed.items())), recipe, reruns, dict(sorted(commits.items()))
 
 
 def evaluate(paths: Sequence[str], label: str = "t0", agent_row: str = "pie_t0_reranked/EPDMS") -> Dict[str, Any]:
     """The spread of every row that each seed's file has (rows some files lack are listed, not averaged)."""
-    runs, recipe, reruns = load_runs(paths, label)
+    runs, recipe, reruns, commits = load_runs(paths, label)
     per_seed = [rows for _, rows in runs.values()]
     shared = [key for key in per_seed[0] if all(key in rows for rows in per_seed)]
     missing = sorted(set().union(*per_seed) - set(shared))
     rows = {key: spread([rows[key] for rows in per_seed]) for key in shared}
     report: Dict[str, Any] = {"benchmark": "seed_spread", "files": {str(seed): path for seed, (path, _) in runs.items()},
-                              "seeds": list(runs), "recipe": recipe, "label": label, "reruns": reruns,
+                              "seeds": list(runs), "recipe": recipe, "code_commits": commits, "label": label,
+                              "reruns": reruns,
                               "rows": rows, "rows_not_in_every_file": missing}
     if agent_row in rows and "human/EPDMS" in rows:
         goal = rows["human/EPDMS"]["mean"] - GOAL_MARGIN

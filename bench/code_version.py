@@ -1,0 +1,33 @@
+"""Which code wrote a result: the git commit of this checkout, or of the ``git archive`` it was unpacked from.
+
+Long bench runs are started from an archive of a commit (so that editing the checkout cannot change a running job);
+an archive has no ``.git``, so ``git archive`` writes the commit into :data:`ARCHIVE_COMMIT` itself (the
+``export-subst`` attribute in ``.gitattributes``). In a checkout the placeholder stays and git is asked instead."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+ARCHIVE_COMMIT = "$Format:%H$"  # replaced by the commit hash in a `git archive` of this file
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _git(*args: str) -> Optional[str]:
+    try:
+        done = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def code_version() -> Dict[str, Any]:
+    """``{"commit", "dirty", "source"}``: an archive's commit (clean by construction), a checkout's HEAD and
+    whether tracked files differ from it, or None for both where neither is known."""
+    if not ARCHIVE_COMMIT.startswith("$Format"):
+        return {"commit": ARCHIVE_COMMIT, "dirty": False, "source": "git archive"}
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:
+        return {"commit": None, "dirty": None, "source": "unknown"}
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status), "source": "git checkout"}
