@@ -10,11 +10,17 @@ Decision (:func:`plan_step`): no stamp -> ``run`` (clear leftovers first); same 
 same key and ``started`` (a killed run) -> ``resume`` in place (caches fill in missing files, training restarts
 from ``last.ckpt``, scoring continues its journal); another key, or a ``done`` step whose output files have
 been deleted since -> ``redo`` (clear the step's outputs, run).
+
+A stamp writes every path inside the work folder relative to it (``@out/runs/anchors.npz``, also inside strings
+such as ``agent.config.anchor_path=...``), and keys hash the settings in that form: a work folder moved or copied
+elsewhere still reuses its steps, and reads its own files, not the original folder's. Stamps written before this
+keep their absolute paths and their keys (still reused in place).
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import sys
 import time
@@ -47,6 +53,34 @@ def finite_json(value: Any) -> Any:
     return value
 
 
+OUT_TOKEN = "@out"  # the work folder, in a stamp
+
+
+def _within(root: str) -> "re.Pattern[str]":
+    return re.compile(re.escape(root) + r"(?=/|$)")
+
+
+def portable(value: Any, out: Path) -> Any:
+    """JSON-able ``value`` with the work folder ``out`` written as :data:`OUT_TOKEN` wherever a string names a path
+    inside it (whole or embedded, e.g. ``key=/work/a/runs/x``); other strings unchanged."""
+    value, pattern = finite_json(value), _within(str(Path(out).resolve()))
+    return _map_strings(value, lambda text: pattern.sub(OUT_TOKEN, text))
+
+
+def localized(value: Any, out: Path) -> Any:
+    """The inverse of :func:`portable` for the work folder the stamp is read in."""
+    root, pattern = str(Path(out).resolve()), _within(OUT_TOKEN)
+    return _map_strings(value, lambda text: pattern.sub(lambda _: root, text))
+
+
+def _map_strings(value: Any, fn: Callable[[str], str]) -> Any:
+    if isinstance(value, dict):
+        return {k: _map_strings(v, fn) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_map_strings(v, fn) for v in value]
+    return fn(value) if isinstance(value, str) else value
+
+
 def step_key(name: str, settings: Mapping[str, Any], upstream: Sequence[str] = ()) -> str:
     """16-hex-digit key of a step: its name, its settings (JSON, sorted) and the keys it depends on."""
     text = json.dumps({"name": name, "settings": finite_json(settings), "upstream": list(upstream)}, sort_keys=True)
@@ -74,11 +108,12 @@ def write_stamp(out: Path, stamp: Mapping[str, Any]) -> Path:
     return path
 
 
-def plan_step(stamp: Optional[Mapping[str, Any]], key: str) -> str:
-    """What to do with a step given its stamp (or None) and its current key: run | reuse | resume | redo."""
+def plan_step(stamp: Optional[Mapping[str, Any]], key: str, also: Sequence[str] = ()) -> str:
+    """What to do with a step given its stamp (or None) and its current key (or one of ``also``, the keys stamps
+    of older versions computed for the same work): run | reuse | resume | redo."""
     if stamp is None:
         return RUN
-    if stamp.get("key") != key:
+    if stamp.get("key") not in (key, *also):
         return REDO
     return REUSE if stamp.get("status") == "done" else RESUME
 
@@ -122,9 +157,12 @@ class StepRunner:
         missing = [u for u in upstream if u not in self.keys]
         if missing:
             raise RuntimeError(f"step {name!r} depends on {missing}, which have not run in this pipeline")
-        key = step_key(name, settings, [self.keys[u] for u in upstream])
+        upstream_ids = [self.keys[u] for u in upstream]
+        settings = portable(settings, self.out)
+        key = step_key(name, settings, upstream_ids)
+        legacy = step_key(name, localized(settings, self.out), upstream_ids)  # stamps with absolute paths
         stamp = read_stamp(self.out, name)
-        action = plan_step(stamp, key)
+        action = plan_step(stamp, key, also=(legacy,))
         self._index += 1
         counter = f"[{self._index}/{self.total_steps}]" if self.total_steps else f"[{self._index}]"
         label = f"{counter} {title or name}"
@@ -136,7 +174,7 @@ class StepRunner:
             self.log(f"{label}: reused (finished {stamp.get('finished_at', '?')}, took {stamp.get('seconds', 0):.0f} s)")
             self.timings[name] = {"action": action, "seconds": 0.0, "original_seconds": stamp.get("seconds")}
             self.keys[name] = str(stamp.get("run_id") or key)
-            return dict(stamp.get("outputs") or {})
+            return dict(localized(stamp.get("outputs") or {}, self.out))
         if action in (RUN, REDO):
             removed = remove_paths(owned, self.out)
             if removed:
@@ -149,7 +187,8 @@ class StepRunner:
         seconds = time.perf_counter() - start
         run_id = uuid.uuid4().hex[:16]
         write_stamp(self.out, {**base, "status": "done", "run_id": run_id, "seconds": round(seconds, 1),
-                               "outputs": outputs, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")})
+                               "outputs": portable(outputs, self.out),
+                               "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")})
         self.keys[name] = run_id
         self.timings[name] = {"action": action, "seconds": round(seconds, 1)}
         self.log(f"{label}: done in {seconds:.0f} s")
@@ -165,4 +204,4 @@ class StepRunner:
 
 
 __all__ = ["StepRunner", "plan_step", "step_key", "read_stamp", "write_stamp", "remove_paths", "finite_json",
-           "RUN", "REUSE", "RESUME", "REDO"]
+           "portable", "localized", "OUT_TOKEN", "RUN", "REUSE", "RESUME", "REDO"]
