@@ -102,14 +102,16 @@ def test_recipe_differences_are_refused_absent_arguments_count_as_defaults(tmp_p
 def test_committed_seed_runs_and_the_rerun_reproduce(tmp_path):
     """Session 33's rerun of seed 1 reproduces session 20's run row for row; the baselines share the world."""
     files = [str(RESULTS / name) for name in ("learning_bev_radius64.json", "learning_bev_radius64_pie_seed1.json",
-                                              "learning_bev_radius64_seed1.json")]
+                                              "learning_bev_radius64_seed1.json", "learning_bev_radius64_seed2.json")]
     out, png = tmp_path / "spread.json", tmp_path / "spread.png"
     assert _bench().main(files + ["--out", str(out), "--png", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     report = json.loads(out.read_text())
-    assert report["seeds"] == [0, 1] and report["reruns"][0]["max_abs_difference"] == 0.0
+    assert report["seeds"] == [0, 1, 2] and report["reruns"][0]["max_abs_difference"] == 0.0
     assert report["reruns"][0]["rows_compared"] > 50
     for row in ("constant_velocity/EPDMS", "ego_status_mlp/EPDMS", "human/EPDMS", "pdm_closed/EPDMS"):
         assert report["rows"][row]["std"] == 0.0
     agent = report["rows"]["pie_t0_reranked/EPDMS"]
-    assert agent["values"] == [87.33, 84.69] and agent["mean"] == 86.01
+    assert agent["values"] == [87.33, 84.69, 83.34] and agent["mean"] == pytest.approx((87.33 + 84.69 + 83.34) / 3,
+                                                                                    abs=0.01)
+    assert report["goal"]["seeds_at_or_above"] == 0 and not report["goal"]["interval_reaches_goal"]
