@@ -115,9 +115,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "(same preset, budget and cache)")
     p.add_argument("--result-name", default="learning")
     p.add_argument("--allow-rerun", action="store_true",
-                   help="run even if bench/results/ already holds a result of this recipe and --pie-seed (the bench is "
-                        "deterministic: the same recipe, seed and precision reproduce every row; e.g. to check that "
-                        "on a new machine)")
+                   help="run even if bench/results/ already holds a result of this recipe, --pie-seed and precision "
+                        "(a repeat of one reproduced every row; e.g. to check that on another machine)")
     return p.parse_args(argv)
 
 
@@ -141,8 +140,9 @@ def refuse_rerun(args: argparse.Namespace) -> None:
     if found:
         seed = 0 if args.pie_seed is None else args.pie_seed
         raise SystemExit(f"{', '.join(found)}: already a result of this recipe with --pie-seed {seed}; a rerun "
-                         "reproduces it (session 33's repeat of a seed matched every row). Pass another --pie-seed for a new draw (bench/seed_spread.py "
-                         "averages them), or --allow-rerun to repeat it on purpose")
+                         "reproduces it (session 33's repeat of a seed matched every row). Pass another --pie-seed "
+                         "for a new draw (bench/seed_spread.py averages them), or --allow-rerun to repeat it on "
+                         "purpose")
 
 
 def main(argv=None) -> int:

@@ -132,7 +132,8 @@ def evaluate(paths: Sequence[str], label: str = "t0", agent_row: str = "pie_t0_r
     shared = [key for key in per_seed[0] if all(key in rows for rows in per_seed)]
     missing = sorted(set().union(*per_seed) - set(shared))
     rows = {key: spread([rows[key] for rows in per_seed]) for key in shared}
-    report: Dict[str, Any] = {"benchmark": "seed_spread", "files": {str(seed): path for seed, (path, _) in runs.items()},
+    files = {str(seed): path for seed, (path, _) in runs.items()}
+    report: Dict[str, Any] = {"benchmark": "seed_spread", "files": files,
                               "seeds": list(runs), "recipe": recipe, "code_commits": commits, "label": label,
                               "reruns": reruns,
                               "rows": rows, "rows_not_in_every_file": missing}
@@ -154,8 +155,9 @@ def table(report: Mapping[str, Any]) -> str:
     for key, entry in report["rows"].items():
         if key.count("/") > 1:
             continue
+        interval = f"[{entry['low']:.2f}, {entry['high']:.2f}]"
         lines.append(f"{key:<38}" + "".join(f"{v:>9.2f}" for v in entry["values"])
-                     + f"{entry['mean']:>8.2f}{entry['std']:>7.2f}{'[' + format(entry['low'], '.2f') + ', ' + format(entry['high'], '.2f') + ']':>20}")
+                     + f"{entry['mean']:>8.2f}{entry['std']:>7.2f}{interval:>20}")
     if "goal" in report:
         g = report["goal"]
         lines.append(f"goal (human - {GOAL_MARGIN:g}): {g['goal_epdms']}; {g['row']}: {g['seeds_at_or_above']} of "
