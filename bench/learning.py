@@ -128,14 +128,18 @@ def parse_starts(text: str, flag: str) -> List[int]:
         raise ValueError(f"{flag} {text!r}: expected comma-separated integers (inference start timesteps)") from None
 
 
+def argument_defaults() -> Dict[str, Any]:
+    """Every argument's default (what a result written before an option existed ran with)."""
+    return vars(parse_args(["--out", "unused"]))
+
+
 def refuse_rerun(args: argparse.Namespace) -> None:
     """SystemExit naming the committed results of this recipe, --pie-seed and precision, if there are any (other than
     the file this run writes, so a resumed run reports again): a repeat costs the full budget and measures nothing."""
     from learning_recipe import earlier_runs
     from pie_agent.pipeline_train import training_precision
 
-    defaults = vars(parse_args(["--out", args.out]))
-    found = earlier_runs(vars(args), defaults, RESULTS, training_precision(args.pie_precision),
+    found = earlier_runs(vars(args), argument_defaults(), RESULTS, training_precision(args.pie_precision),
                          skip=RESULTS / f"{args.result_name}.json")
     if found:
         seed = 0 if args.pie_seed is None else args.pie_seed

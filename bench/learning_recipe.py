@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 # Where a run wrote, not what it measured: free to differ between the seeds of one recipe.
 NOT_THE_RECIPE = ("out", "result_name", "fresh", "workers", "pie_seed", "allow_rerun")
@@ -29,11 +29,23 @@ def trained_precision(result: Mapping[str, Any]) -> Optional[str]:
     return ((result.get("training") or {}).get("pie") or {}).get("precision")
 
 
+def recipe_differences(a: Mapping[str, Any], b: Mapping[str, Any], defaults: Mapping[str, Any]
+                       ) -> Dict[str, Tuple[Any, Any]]:
+    """What differs between the recipes of two learning results (``{"args", "training"}``): ``{name: (a's, b's)}``
+    over the recipe's arguments and - where both record it - ``trained_precision``; empty: the same recipe."""
+    recipe_a, recipe_b = recipe_of(a["args"], defaults), recipe_of(b["args"], defaults)
+    differing = {key: (recipe_a[key], recipe_b[key]) for key in recipe_a if recipe_a[key] != recipe_b[key]}
+    precision_a, precision_b = trained_precision(a), trained_precision(b)
+    if None not in (precision_a, precision_b) and precision_a != precision_b:
+        differing["trained_precision"] = (precision_a, precision_b)
+    return differing
+
+
 def earlier_runs(args: Mapping[str, Any], defaults: Mapping[str, Any], results: Path, precision: Optional[str],
                  skip: Optional[Path] = None) -> List[str]:
     """The ``learning*.json`` results under ``results`` (but ``skip``: the file this run will write) of the same
     recipe, seed and - where both are known - training precision as ``args``."""
-    wanted, seed, found = recipe_of(args, defaults), seed_of(args), []
+    wanted, seed, found = {"args": args, "training": {"pie": {"precision": precision}}}, seed_of(args), []
     for path in sorted(Path(results).glob("learning*.json")):
         if skip is not None and path.resolve() == Path(skip).resolve():
             continue
@@ -43,8 +55,6 @@ def earlier_runs(args: Mapping[str, Any], defaults: Mapping[str, Any], results: 
             continue  # not ours to judge here; bench/seed_spread.py names a broken file
         if result.get("benchmark") != "learning" or "args" not in result:
             continue
-        earlier = trained_precision(result)
-        if recipe_of(result["args"], defaults) == wanted and seed_of(result["args"]) == seed and \
-                (precision is None or earlier is None or earlier == precision):
+        if seed_of(result["args"]) == seed and not recipe_differences(wanted, result, defaults):
             found.append(str(path))
     return found

@@ -29,18 +29,11 @@ from typing import Any, Dict, List, Mapping, Sequence, Tuple
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-from learning_recipe import recipe_of, seed_of, trained_precision  # noqa: E402
+from learning_recipe import recipe_differences, recipe_of, seed_of, trained_precision  # noqa: E402
 
 SCORE_SECTIONS = ("scores", "reference_rows", "ablations")  # {row: {"EPDMS": {...}, "PDMS": {...}}}
 SELECTION_KEYS = ("oracle", "head", "learned", "learned_ensemble", "learned_hc_gate", "learned_ensemble_hc_gate")
 GOAL_MARGIN = 5.0  # the issue's goal: the agent row within 5 EPDMS points of the human log replay
-
-
-def learning_defaults() -> Dict[str, Any]:
-    """``bench/learning.py``'s argument defaults (what a result written before an option existed ran with)."""
-    from learning import parse_args
-
-    return vars(parse_args(["--out", "unused"]))
 
 
 def rows_of(result: Mapping[str, Any], label: str) -> Dict[str, float]:
@@ -91,9 +84,11 @@ def load_runs(paths: Sequence[str], label: str) -> Tuple[Dict[int, Tuple[str, Di
     """The runs by seed (first file of each seed), the shared recipe, the reruns compared with their first file and
     the code commit of each seed's run (``bench/code_version.py``; the arguments do not pin the code).
     Refuses a file that is not a learning result and any recipe difference, naming both files and the argument."""
-    defaults = learning_defaults()
+    from learning import argument_defaults
+
+    defaults = argument_defaults()
     by_seed: Dict[int, Tuple[str, Dict[str, float]]] = {}
-    recipe, first, reruns, commits = None, None, [], {}
+    recipe, first, first_result, reruns, commits = None, None, None, [], {}
     for path in paths:
         try:
             result = json.loads(Path(path).read_text())
@@ -101,14 +96,12 @@ def load_runs(paths: Sequence[str], label: str) -> Tuple[Dict[int, Tuple[str, Di
             raise SystemExit(f"{path}: not a readable JSON result ({error})")
         if "args" not in result or "scores" not in result:
             raise SystemExit(f"{path}: not a bench/learning.py result (no 'args' / 'scores')")
-        this = {**recipe_of(result["args"], defaults), "trained_precision": trained_precision(result)}
         if recipe is None:
-            recipe, first = this, path
-        if None in (recipe["trained_precision"], this["trained_precision"]):  # a result older than the record
-            this["trained_precision"] = recipe["trained_precision"]
-        differing = [key for key in recipe if recipe[key] != this[key]]
+            first, first_result = path, result
+            recipe = {**recipe_of(result["args"], defaults), "trained_precision": trained_precision(result)}
+        differing = recipe_differences(first_result, result, defaults)
         if differing:
-            shown = ", ".join(f"{key}: {recipe[key]!r} in {first} vs {this[key]!r}" for key in differing)
+            shown = ", ".join(f"{key}: {a!r} in {first} vs {b!r}" for key, (a, b) in differing.items())
             raise SystemExit(f"{path}: not the recipe of {first} ({shown}); only --pie-seed and the output may differ")
         seed, rows = seed_of(result["args"]), rows_of(result, label)
         if seed in by_seed:
