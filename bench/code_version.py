@@ -31,3 +31,16 @@ def code_version() -> Dict[str, Any]:
         return {"commit": None, "dirty": None, "source": "unknown"}
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {"commit": commit, "dirty": None if status is None else bool(status), "source": "git checkout"}
+
+
+def repository_commit(path: Path) -> Optional[str]:
+    """HEAD of another repository (a checkout or a bare git directory), e.g. the navsim a cross-check ran; None if
+    ``path`` is not one."""
+    for args in (["--git-dir", str(path)], ["-C", str(path)]):
+        try:
+            done = subprocess.run(["git", *args, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        if done.returncode == 0:
+            return done.stdout.strip()
+    return None

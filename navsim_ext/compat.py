@@ -38,6 +38,7 @@ _ENUM_NAMES = ("StateSE2Index", "BoundingBoxIndex", "LidarIndex", "SceneFrameTyp
 __all__ = (
     ("HAVE_NAVSIM", "NAVSIM_MAJOR", "NAVSIM_IMPORT_ERROR", "abstract_agent_init_kwargs")
     + ("AbstractAgent", "AbstractFeatureBuilder", "AbstractTargetBuilder", "SceneLoader", "TrajectorySampling")
+    + ("scene_loader_class",)
     + _DATACLASS_NAMES
     + _ENUM_NAMES
 )
@@ -131,6 +132,24 @@ def _navsim_major() -> int:
 
 
 NAVSIM_MAJOR = _navsim_major()
+
+
+def scene_loader_class(map_root: Optional[str] = None) -> Any:
+    """The ``SceneLoader`` for logs whose maps lie in ``map_root`` (default ``$NUPLAN_MAPS_ROOT``).
+
+    navsim's when it is installed, unless the root is set and holds no ``nuplan-maps-v1.0.json``: navsim's ``Scene``
+    reads maps only through nuPlan and asserts nuPlan's four location names, so logs on our vector maps (a synthetic
+    world's ``maps/``) need our loader even inside a NAVSIM install. Agents get our ``AgentInput`` then, which has
+    navsim's fields.
+    """
+    if not HAVE_NAVSIM:
+        return SceneLoader
+    root = map_root if map_root is not None else os.environ.get("NUPLAN_MAPS_ROOT")
+    if not root or os.path.isfile(os.path.join(root, "nuplan-maps-v1.0.json")):
+        return SceneLoader
+    from navsim_ext.common.loader import SceneLoader as OwnSceneLoader
+
+    return OwnSceneLoader
 
 
 def abstract_agent_init_kwargs(trajectory_sampling: Any, requires_scene: bool = False) -> Dict[str, Any]:

@@ -40,6 +40,7 @@ BOX_CLASSES = (
     (PEDESTRIAN, ("pedestrian",)),
 )
 CENTERLINE_WIDTH_M = 0.5  # Transfuser: 2 px at 0.25 m
+FRAME_QUERY_FACTOR = float(np.sqrt(2.0))  # map query half-size / radius: the square that holds the turned frame
 
 
 def global_to_ego(xy: np.ndarray, ego_pose: Sequence[float]) -> np.ndarray:
@@ -139,7 +140,9 @@ def rasterize_map(map_api, ego_pose: Sequence[float], frame: Tuple[int, int], ra
     adapter = MapGeometryAdapter(map_api)
     thickness = max(1, int(round(CENTERLINE_WIDTH_M * frame[0] / radius)))
     all_layers = {n for _, names in polygons + MAP_LINE_CLASSES for n in names}
-    found = adapter.proximal(ego_pose[:2], radius, sorted(all_layers))
+    # the frame's far corners lie radius * sqrt(2) from the ego: an axis-aligned query square of half-size radius
+    # misses them whenever the ego is turned (found by bench/nuplan_map_crosscheck.py; up to ~4 % of the pixels)
+    found = adapter.proximal(ego_pose[:2], radius * FRAME_QUERY_FACTOR, sorted(all_layers))
     centres = pixel_centres(frame, radius) if road_target in PIXEL_CENTRE_TARGETS else None
     for label, layers in polygons:
         rings = [global_to_ego(ring, ego_pose) for layer in layers for obj in found[layer]

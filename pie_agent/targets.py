@@ -71,9 +71,10 @@ class PIETargetBuilder(AbstractTargetBuilder):
 
     def get_unique_name(self) -> str:
         c = self._config
-        road = "" if c.bev_road_target == "transfuser" else f"_{c.bev_road_target}"  # old caches keep their name
+        road = "" if c.bev_road_target == "transfuser" else f"_{c.bev_road_target}"
+        # "_v2": map objects queried over the whole turned frame (caches written before missed the frame's corners)
         return (f"pie_target_p{c.num_poses}_n{c.num_bounding_boxes}_bev{c.bev_semantic_height}x"
-                f"{c.bev_semantic_width}r{c.bev_radius:g}{road}")
+                f"{c.bev_semantic_width}r{c.bev_radius:g}_v2{road}")
 
     def _map_api(self, scene: Scene):
         if self._require_map:

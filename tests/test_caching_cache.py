@@ -85,6 +85,15 @@ def test_scene_without_map_is_reported(world):
     assert load_metric_cache(_files(world["metric_cache"])[0]).token in scene_loader.tokens
 
 
+def test_a_map_that_is_not_ours_is_refused_by_name(world):
+    scene_loader = _scene_loader(world["split"].navsim_log_path, None, world["split"].filter_for(),
+                                 SensorConfig.build_no_sensors())
+    scene = scene_loader.get_scene_from_token(scene_loader.tokens[0])
+    scene.map_api = type("NuPlanMap", (), {})()  # what a scene of navsim's loader carries on nuPlan's GPKG maps
+    with pytest.raises(ValueError, match="is a NuPlanMap; our metric caching reads our vector maps"):
+        build_metric_cache(scene)
+
+
 def test_resume_rebuilds_caches_of_changed_logs(world, tmp_path):
     """A cache whose scene changed since (regenerated logs) is not kept: its t0 / ego pose no longer match."""
     import pickle

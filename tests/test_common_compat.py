@@ -101,6 +101,25 @@ def test_navsim_v1_branch():
     assert report["modules"]["SceneFrameType"] == "navsim_ext.common.enums"  # v1 lacks it: ours fills in
 
 
+def test_scene_loader_for_maps_navsim_cannot_open(tmp_path):
+    """navsim's SceneLoader for a nuPlan map root (or no root), ours for a folder of our vector maps."""
+    ours, nuplan_root = tmp_path / "maps", tmp_path / "nuplan_maps"
+    ours.mkdir()
+    nuplan_root.mkdir()
+    (nuplan_root / "nuplan-maps-v1.0.json").write_text("{}")
+    code = FAKE_NAVSIM + textwrap.dedent(f"""
+        picked = {{root: compat.scene_loader_class(root).__module__ for root in ({str(ours)!r}, {str(nuplan_root)!r})}}
+        os.environ.pop("NUPLAN_MAPS_ROOT", None)
+        picked["unset"] = compat.scene_loader_class().__module__
+        os.environ["NUPLAN_MAPS_ROOT"] = {str(ours)!r}
+        picked["env"] = compat.scene_loader_class().__module__
+        print(json.dumps(picked))
+        """)
+    picked = _run(code)
+    assert picked == {str(ours): "navsim_ext.common.loader", str(nuplan_root): "fake_navsim", "unset": "fake_navsim",
+                      "env": "navsim_ext.common.loader"}
+
+
 def test_forcing_own_classes():
     report = _run(FAKE_NAVSIM, NAVSIM_EXT_USE_OWN="1")
     assert report["have"] is False and report["modules"]["SceneLoader"] == "navsim_ext.common.loader"

@@ -85,9 +85,12 @@ def test_nuplan_maps_are_used_for_nuplan_locations_when_nuplan_imports(monkeypat
     monkeypatch.setitem(sys.modules, "nuplan.common.maps.nuplan_map.map_factory", factory)
     _fake_maps_module(monkeypatch, lambda root, name: "vector-map")
     monkeypatch.setenv("NUPLAN_MAPS_ROOT", str(tmp_path))
-    assert resolve_map_api("us-ma-boston") == "vector-map"  # no nuplan-maps-v1.0 folder: our vector map
+    assert resolve_map_api("us-ma-boston") == "vector-map"  # no nuplan-maps-v1.0.json: our vector map
     clear_map_cache()
-    (tmp_path / "nuplan-maps-v1.0").mkdir()
+    (tmp_path / "nuplan-maps-v1.0").mkdir()  # a folder of that name is not nuPlan's layout (sessions <= 34 said so)
+    assert resolve_map_api("us-ma-boston") == "vector-map"
+    clear_map_cache()
+    (tmp_path / "nuplan-maps-v1.0.json").write_text("{}")  # download_maps: <root>/nuplan-maps-v1.0.json
     assert resolve_map_api("us-ma-boston") == "nuplan-map"
     assert resolve_map_api("synthetic-town") == "vector-map"  # not a nuPlan location
     assert calls == [(str(tmp_path), "nuplan-maps-v1.0", "us-ma-boston")]

@@ -57,3 +57,26 @@ def test_journal_of_another_run_is_refused(world, tmp_path):
     with pytest.raises(JournalMismatchError, match="another run"):
         run_evaluation(AgentSource({"_target_": "_eval_helpers.OffRoadAgent"}, world["split"]), world["metric_cache"],
                        out, worker="sequential", show_progress=False)
+
+
+def test_failed_rows_are_scored_again_on_resume(world, tmp_path):
+    """A token that failed (its metric cache missing) is retried by the next run in the same output_dir."""
+    import os
+    import shutil
+
+    reference = _run(world, str(tmp_path / "full"))
+    token = next(r["token"] for r in reference.rows if r["valid"])
+    cache = next(os.path.join(d, f) for d, _, fs in os.walk(world["metric_cache"]) for f in fs
+                 if f == "metric_cache.pkl" and os.path.basename(os.path.dirname(d)) == "unknown"
+                 and os.path.basename(d) == token)
+    out = str(tmp_path / "retry")
+    shutil.move(cache, cache + ".away")
+    try:
+        first = _run(world, out)
+    finally:
+        shutil.move(cache + ".away", cache)
+    assert {r["token"]: r["valid"] for r in first.rows}[token] is False
+    second = _run(world, out)
+    assert [(r["token"], r["valid"], r["pdm_score"]) for r in second.rows] == \
+        [(r["token"], r["valid"], r["pdm_score"]) for r in reference.rows]
+    assert [r["token"] for r in _journal(out)].count(token) == 2  # the failure, then the retry

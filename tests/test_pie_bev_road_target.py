@@ -109,3 +109,21 @@ def test_target_cache_name_tells_the_road_targets_apart():
     drivable = PIETargetBuilder(config=PIEConfig.small(bev_road_target="drivable_area")).get_unique_name()
     exact = PIETargetBuilder(config=PIEConfig.small(bev_road_target="drivable_area_exact")).get_unique_name()
     assert len({default, drivable, exact}) == 3 and drivable.startswith(default) and exact.endswith("_exact")
+
+
+def test_map_objects_in_the_frames_corners_are_painted():
+    """A walkway only the turned frame's far corner reaches (outside the square of half-size radius) is painted."""
+    from navsim_ext.maps.vector_map import WALKWAYS, Area, VectorMap
+
+    heading = np.pi / 4  # the frame's corner (R, R) then lies straight north of the ego, at R * sqrt(2)
+    ego_xy = np.array([[RADIUS - 6, RADIUS - 6], [RADIUS - 1, RADIUS - 6], [RADIUS - 1, RADIUS - 1],
+                       [RADIUS - 6, RADIUS - 1]])  # 1-6 m inside the corner, in the ego frame
+    c, s = np.cos(heading), np.sin(heading)
+    patch = np.stack([c * ego_xy[:, 0] - s * ego_xy[:, 1], s * ego_xy[:, 0] + c * ego_xy[:, 1]], axis=-1)
+    assert (patch[:, 1] > RADIUS).all()  # wholly outside the axis-aligned square of half-size RADIUS
+    vector_map = VectorMap("corner-test", lanes={}, roadblocks={}, traffic_lights={},
+                           areas={"w1": Area("w1", WALKWAYS, patch)})
+    raster = rasterize_map(VectorMapAPI(vector_map), (0.0, 0.0, heading), FRAME, RADIUS, "transfuser")
+    centres = _pixel_centres_global((0.0, 0.0, heading))
+    inside = shapely.contains_xy(shapely.Polygon(patch).buffer(-0.5), centres[..., 0], centres[..., 1])
+    assert inside.sum() > 10 and (raster[inside] == WALKWAY).all()

@@ -1,7 +1,8 @@
 """Resolving ``Scene.map_api`` from a map name (the one place that decides which map backend is used).
 
 Order: (1) real nuPlan map through ``nuplan``'s ``get_maps_api`` when nuplan is installed and the name is a
-nuPlan location with its ``nuplan-maps-v1.0`` folder under ``NUPLAN_MAPS_ROOT``; (2) our GPKG-free vector map
+nuPlan location and ``NUPLAN_MAPS_ROOT`` holds nuPlan's ``nuplan-maps-v1.0.json`` (the layout of NAVSIM's
+``download_maps``: ``<root>/nuplan-maps-v1.0.json``, ``<root>/<location>/<version>/map.gpkg``); (2) our GPKG-free vector map
 ``navsim_ext.maps.load_vector_map(NUPLAN_MAPS_ROOT, map_name)``; (3) ``None`` when no root is set, the map
 module is not importable, or the map file does not exist. Consumers that need a map call
 :func:`require_map_api`, which raises :class:`MapUnavailableError` with the reason instead of failing on
@@ -21,7 +22,8 @@ _why_unavailable: dict = {}
 
 
 def _nuplan_map(map_root: str, map_name: str) -> Optional[Any]:
-    if map_name not in NUPLAN_MAP_LOCATIONS or not os.path.isdir(os.path.join(map_root, NUPLAN_MAP_VERSION)):
+    # GPKGMapsDB reads <root>/<version>.json first: its presence is what makes a folder a nuPlan map root
+    if map_name not in NUPLAN_MAP_LOCATIONS or not os.path.isfile(os.path.join(map_root, NUPLAN_MAP_VERSION + ".json")):
         return None
     try:
         from nuplan.common.maps.nuplan_map.map_factory import get_maps_api

@@ -3,8 +3,9 @@
 File ``<output_dir>/results_journal.jsonl``: line 1 is a header ``{"journal": ..., "format_version": 1, "run": {...}}``
 describing the run (version, source, metric cache); every further line is one finished token row, written and
 flushed (fsync) as soon as the row exists. On resume the header must match the new run, a torn last line
-(the process died mid-write) is cut off, and tokens already present are not scored again. A token that appears
-twice (impossible through this class, possible by hand-editing) keeps its first row.
+(the process died mid-write) is cut off, and tokens with a valid row are not scored again; tokens whose row is a
+failure (``valid: false``, e.g. a missing metric cache) are scored again, and their new row is appended. A token
+that appears twice keeps its last row.
 """
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ class ResultsJournal:
         self.run = json.loads(json.dumps(dict(run), default=_to_builtin))
         self.rows: Dict[str, Dict[str, Any]] = {}
         self.resumed_rows = 0
+        self.retried_tokens: List[str] = []
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         if os.path.exists(path) and resume:
             self._load_existing()
@@ -86,7 +88,11 @@ class ResultsJournal:
                 row = _decode(line)
             except json.JSONDecodeError as error:
                 raise ValueError(f"{self.path}:{number}: corrupt journal line ({error})") from error
-            self.rows.setdefault(row["token"], row)
+            self.rows[row["token"]] = row  # a token retried after a failure: its latest row counts
+        # a failed row is no finished work: retry it (its cause - a missing cache, say - may be fixed by now)
+        self.retried_tokens = sorted(t for t, r in self.rows.items() if r.get("valid") is False)
+        for token in self.retried_tokens:
+            del self.rows[token]
         self.resumed_rows = len(self.rows)
         if complete_bytes != len(data):
             with open(self.path, "r+b") as handle:

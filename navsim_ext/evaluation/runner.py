@@ -159,8 +159,9 @@ def run_evaluation(
             for chunk in _chunks([t for t in tokens if t not in journal.rows], max_tokens_per_task)
             if chunk
         ]
-        if journal.resumed_rows:
-            logger.info("resuming: %d rows already in %s", journal.resumed_rows, journal.path)
+        if journal.resumed_rows or journal.retried_tokens:
+            logger.info("resuming: %d rows already in %s; %d failed tokens scored again", journal.resumed_rows,
+                        journal.path, len(journal.retried_tokens))
         progress = _progress(len(split_tokens), journal.resumed_rows, show_progress)
 
         def on_rows(rows: List[Dict[str, Any]]) -> None:

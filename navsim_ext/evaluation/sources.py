@@ -72,12 +72,12 @@ def _instantiate(config: Any) -> Any:
 
 
 def _scene_loader(data_path: str, sensor_path: Optional[str], scene_filter: Any, sensor_config: Any):
-    """The active ``SceneLoader`` (navsim's when installed, ours otherwise; v2 keyword names fit both)."""
+    """The ``SceneLoader`` for the maps in use (``compat.scene_loader_class``; v2 keyword names fit both)."""
     from pathlib import Path
 
-    from navsim_ext.compat import SceneLoader
+    from navsim_ext.compat import scene_loader_class
 
-    return SceneLoader(
+    return scene_loader_class()(
         data_path=Path(data_path), original_sensor_path=Path(sensor_path) if sensor_path else None,
         scene_filter=scene_filter, sensor_config=sensor_config,
     )

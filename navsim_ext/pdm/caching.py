@@ -19,7 +19,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from navsim_ext.maps import (
-    CARPARK_AREA, INTERSECTION, LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, route_centerline,
+    CARPARK_AREA, INTERSECTION, LANE, LANE_CONNECTOR, ROADBLOCK, ROADBLOCK_CONNECTOR, VectorMapAPI, route_centerline,
 )
 from navsim_ext.pdm.cache import MetricCache, load_metric_cache, save_metric_cache
 from navsim_ext.pdm.observation_builder import (forecast_tracks, interpolate_tracks,
@@ -210,6 +210,10 @@ def build_metric_cache(scene, map_api=None, pdm_config: Optional[PDMClosedConfig
     map_api = map_api if map_api is not None else scene.map_api
     if map_api is None:
         raise CachingError(f"token {token}: scene has no map (map {meta.map_name!r}; set NUPLAN_MAPS_ROOT)")
+    if not isinstance(map_api, VectorMapAPI):
+        raise CachingError(f"token {token}: map {meta.map_name!r} is a {type(map_api).__name__}; our metric caching "
+                           "reads our vector maps (navsim_ext.maps) only - for nuPlan's GPKG maps use NAVSIM's "
+                           "run_metric_caching.py (its caches score here unchanged)")
     current = meta.num_history_frames - 1
     needed = (num_obs - 1) // 5 + 1  # 2 Hz frames covering the observation, t0 included
     future = scene.frames[current:current + needed]

@@ -42,6 +42,10 @@ TOWNS: Dict[str, TownStyle] = {t.name: t for t in (
     TownStyle("synth-town-04", 3.6, 3, 1, 17.9, 0.6, (365000.0, 143000.0)),
 )}
 MAP_NAMES = tuple(TOWNS)
+# each town's origin lies in the UTM zone of one nuPlan city: the location its nuPlan-format export takes
+# (navsim_ext.cli.export_nuplan_maps), so the GeoPackage's declared system matches the coordinates
+NUPLAN_LOCATION_OF_TOWN = {"synth-town-01": "us-nv-las-vegas-strip", "synth-town-02": "us-pa-pittsburgh-hazelwood",
+                           "synth-town-03": "us-ma-boston", "synth-town-04": "sg-one-north"}
 SIGNAL_GREEN_S, SIGNAL_YELLOW_S, SIGNAL_ALL_RED_S = 14.0, 3.0, 3.0
 SIGNAL_CYCLE_S = 2.0 * (SIGNAL_GREEN_S + SIGNAL_YELLOW_S + SIGNAL_ALL_RED_S)
 

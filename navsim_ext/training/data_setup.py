@@ -23,11 +23,12 @@ logger = logging.getLogger(__name__)
 
 
 def _scene_loader_class() -> Any:
-    # Through the seam: with navsim installed its SceneLoader goes with its SceneFilter and dataclasses.
+    # Through the seam: with navsim installed its SceneLoader goes with its SceneFilter and dataclasses, except for
+    # logs on our vector maps, which navsim's Scene cannot open (compat.scene_loader_class).
     # Imported late: the loader pulls in the whole data layer, which the cache-only path never needs.
-    from navsim_ext.compat import SceneLoader
+    from navsim_ext.compat import scene_loader_class
 
-    return SceneLoader
+    return scene_loader_class()
 
 
 def _optional_list(cfg: DictConfig, key: str) -> Optional[List[str]]:
