@@ -9,7 +9,11 @@ as GeoPackages (``navsim_ext.cli.export_nuplan_maps``, logs relabelled with nuPl
    visible), a few CPU steps: exit code, checkpoint, losses;
 3. ``run_create_submission_pickle.py`` with that checkpoint: the pickle, read back with navsim's classes;
 4. our metric caching and scorer on the original world score that pickle (EPDMS); the same checkpoint run through
-   our loader must give the submission's trajectories.
+   our loader must give the submission's trajectories;
+5. NAVSIM's own ``run_metric_caching.py`` and ``run_pdm_score_one_stage.py`` on every overlapping scene window
+   (``frame_interval=1``, so NAVSIM's two-frame comfort has its pairs) for PIE, NAVSIM's constant-velocity agent and
+   its human agent; then our scorer on the same agents' trajectories, once on NAVSIM's caches (the scorer alone) and
+   once on our caches of the original world (caching and scorer): per token and sub-score, how many agree.
 
 Needs an environment with torch, pytorch-lightning, hydra-core and nuplan-devkit's map dependencies (see
 docs/pie_agent.md "Inside a real NAVSIM install"). Writes ``bench/results/navsim_install_crosscheck.json``.
@@ -93,11 +97,108 @@ def builders_agree(world: Path, relabelled: Path) -> dict:
             "map_types": sorted(map_types), "largest_abs_difference": largest}
 
 
+SUBSCORES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+             "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound", "lane_keeping",
+             "history_comfort", "two_frame_extended_comfort", "score")
+
+
+def read_rows(csv_path: Path) -> dict:
+    """``{token: {column: float}}`` of a NAVSIM-style score CSV (the summary row dropped)."""
+    import csv
+
+    with open(csv_path) as handle:
+        return {r["token"]: {k: float(r[k]) if r[k] not in ("", "nan") else float("nan") for k in SUBSCORES}
+                for r in csv.DictReader(handle) if r["token"] != "average_all_frames" and r["valid"] == "True"}
+
+
+def agreement(ours: dict, theirs: dict) -> dict:
+    """Tokens both scored, and per column how many agree to 1e-6 (NaN = NaN), with the largest gap."""
+    tokens = sorted(set(ours) & set(theirs))
+    out = {"tokens": len(tokens), "only_ours": len(set(ours) - set(theirs)), "only_navsim": len(set(theirs) - set(ours))}
+    for column in SUBSCORES:
+        a = np.array([ours[t][column] for t in tokens])
+        b = np.array([theirs[t][column] for t in tokens])
+        both_nan = np.isnan(a) & np.isnan(b)
+        gap = np.where(both_nan, 0.0, np.abs(a - b))
+        gap = np.where(np.isnan(gap), np.inf, gap)
+        out[column] = {"agree": int((gap < 1e-6).sum()), "max_gap": float(gap.max()) if len(gap) else 0.0}
+    out["mean_score_ours"] = float(np.nanmean([ours[t]["score"] for t in tokens])) if tokens else None
+    out["mean_score_navsim"] = float(np.nanmean([theirs[t]["score"] for t in tokens])) if tokens else None
+    return out
+
+
+def trajectory_of(agent, loader, token: str):
+    """The agent's trajectory for ``token`` (privileged agents, NAVSIM's human, get the scene too)."""
+    agent_input = loader.get_agent_input_from_token(token)
+    if agent.requires_scene:
+        return agent.compute_trajectory(agent_input, loader.get_scene_from_token(token))
+    return agent.compute_trajectory(agent_input)
+
+
+def official_scoring(work: Path, world: Path, relabelled: Path, navsim_root: Path, checkpoint: Path, env: dict,
+                     py: str) -> dict:
+    """Step 5: NAVSIM's caching + one-stage scorer against ours, for three agents, on every scene window."""
+    from navsim.agents.constant_velocity_agent import ConstantVelocityAgent
+    from navsim.agents.human_agent import HumanAgent
+    from navsim.common.dataclasses import SceneFilter
+    from navsim.common.dataloader import SceneLoader as NavsimSceneLoader
+
+    from navsim_ext.compat import TrajectorySampling
+    from navsim_ext.evaluation import PDMBackend, TrajectoryFileSource, run_evaluation
+    from pie_agent.agent import PIEAgent
+
+    split = ["train_test_split=mini", "train_test_split.data_split=synthetic_nuplan",
+             "train_test_split.scene_filter.frame_interval=1"]
+    navsim_env = dict(env, NUPLAN_MAPS_ROOT=str(world / "nuplan_maps"))
+    cache = work / "navsim_metric_cache"
+    code = run([py, str(navsim_root / "navsim/planning/script/run_metric_caching.py"), *split,
+                f"metric_cache_path={cache}", "worker=sequential"], navsim_env, work / "navsim_caching.log")
+    assert code == 0, (work / "navsim_caching.log").read_text()[-3000:]
+    ours_cache = work / "metric_cache_all_windows"
+    code = run([py, "-m", "navsim_ext.cli.run_metric_caching", "train_test_split=synthetic",
+                "train_test_split.scene_filter.frame_interval=1", f"navsim_log_path={world / 'navsim_logs' / 'synthetic'}",
+                f"metric_cache_path={ours_cache}"], dict(env, NUPLAN_MAPS_ROOT=str(world / "maps")), work / "ours_caching.log")
+    assert code == 0, (work / "ours_caching.log").read_text()[-3000:]
+    sampling = TrajectorySampling(time_horizon=4, interval_length=0.5)
+    agents = {"pie_agent_small": (PIEAgent(trajectory_sampling=sampling, config={"preset": "small"},
+                                           checkpoint_path=str(checkpoint)), [f"agent.checkpoint_path='{checkpoint}'"]),
+              "constant_velocity_agent": (ConstantVelocityAgent(trajectory_sampling=sampling), []),
+              "human_agent": (HumanAgent(trajectory_sampling=sampling), [])}
+    loader = NavsimSceneLoader(data_path=relabelled, original_sensor_path=world / "sensor_blobs" / "synthetic",
+                               scene_filter=SceneFilter(num_history_frames=4, num_future_frames=10, has_route=True,
+                                                        frame_interval=1),
+                               sensor_config=agents["pie_agent_small"][0].get_sensor_config())
+    out = {"navsim_caches": len(list(cache.rglob("metric_cache.pkl"))), "scene_windows": len(loader.tokens)}
+    for name, (agent, overrides) in agents.items():
+        experiment = f"navsim_one_stage_{name}"
+        code = run([py, str(navsim_root / "navsim/planning/script/run_pdm_score_one_stage.py"), *split,
+                    f"metric_cache_path={cache}", f"agent={name}", *overrides, f"experiment_name={experiment}",
+                    "worker=sequential"], navsim_env, work / f"{experiment}.log")
+        assert code == 0, (work / f"{experiment}.log").read_text()[-3000:]
+        navsim_rows = read_rows(sorted((work / "exp" / experiment).rglob("*.csv"))[-1])
+        agent.initialize()
+        tokens = sorted(loader.tokens)
+        poses = np.stack([np.asarray(trajectory_of(agent, loader, t).poses) for t in tokens])
+        trajectories = work / f"{name}_trajectories.npz"
+        np.savez(trajectories, tokens=np.array(tokens), poses=poses, interval_length=0.5)
+        entry = {}
+        for label, metric_cache in (("scorer_on_navsim_caches", cache), ("ours_end_to_end", ours_cache)):
+            folder = work / f"ours_{name}_{label}"
+            run_evaluation(TrajectoryFileSource(str(trajectories)), metric_cache_path=str(metric_cache),
+                           output_dir=str(folder), version="v2", worker="sequential", resume=False,
+                           backend=PDMBackend("v2"), show_progress=False)
+            entry[label] = agreement(read_rows(sorted(folder.glob("*.csv"))[-1]), navsim_rows)
+        out[name] = entry
+        print(name, json.dumps({k: (v["tokens"], v["score"], v["mean_score_ours"], v["mean_score_navsim"])
+                                for k, v in entry.items()}), flush=True)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--navsim", type=Path, required=True, help="navsim checkout or bare git dir")
     parser.add_argument("--nuplan", type=Path, required=True, help="nuplan-devkit checkout or bare git dir")
-    parser.add_argument("--scenes", type=int, default=12, help="synthetic scenes (one log each; 2 validate)")
+    parser.add_argument("--scenes", type=int, default=12, help="synthetic scenes (two per log; 2 logs validate)")
     parser.add_argument("--steps", type=int, default=2, help="training batches (batch size 2)")
     parser.add_argument("--work", type=Path, default=None, help="work folder (default: a temporary one)")
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "navsim_install_crosscheck.json")
@@ -120,7 +221,8 @@ def main() -> None:
 
     # 0. the world, its nuPlan-format maps and the relabelled logs
     py = sys.executable
-    assert run([py, "-m", "navsim_ext.cli.synthetic", "--out", str(world), "--scenes", str(args.scenes), "--seed", "0"],
+    assert run([py, "-m", "navsim_ext.cli.synthetic", "--out", str(world), "--scenes", str(args.scenes), "--seed", "0",
+                "--scenes-per-log", "2"],
                env, work / "world.log") == 0, (work / "world.log").read_text()[-2000:]
     relabelled = world / "navsim_logs" / "synthetic_nuplan"
     assert run([py, "-m", "navsim_ext.cli.export_nuplan_maps", "--maps", str(world / "maps"), "--out",
@@ -202,6 +304,7 @@ def main() -> None:
     gaps = [float(np.abs(np.asarray(agent.compute_trajectory(loader.get_agent_input_from_token(t)).poses)
                          - np.asarray(predictions[t].poses)).max()) for t in sorted(predictions)]
     result["trajectories_our_loader_vs_submission_max_abs"] = max(gaps)
+    result["official_scoring"] = official_scoring(work, world, relabelled, navsim_root, checkpoints[-1], env, py)
     result["seconds"] = round(time.time() - started, 1)
     print(json.dumps({k: result[k] for k in ("navsim_submission", "our_scoring",
                                              "trajectories_our_loader_vs_submission_max_abs")}), flush=True)

@@ -158,3 +158,68 @@ def test_cli_exports_a_maps_folder(tmp_path, town, capsys):
     with pytest.raises(SystemExit, match="not a nuPlan location"):
         export_main(["--maps", str(maps), "--out", str(tmp_path / "np"), "--assign", "synth-town-02=mars"])
 
+
+
+def test_cli_relabels_logs_for_a_navsim_install_and_our_loader_reads_them(tmp_path, monkeypatch):
+    """--logs/--logs-out: copies with nuPlan location names, the same scenes on our maps saved under those names."""
+    import pickle
+
+    from navsim_ext.common.dataclasses import SceneFilter
+    from navsim_ext.common.loader import SceneLoader
+    from navsim_ext.common.map_api import clear_map_cache
+    from navsim_ext.synthetic.generator import GeneratorConfig, generate
+
+    world = tmp_path / "world"
+    generate(GeneratorConfig(out_dir=str(world), num_scenes=2, seed=3, cameras=False, lidar=False), workers=1,
+             progress=False)
+    logs, relabelled, root = world / "navsim_logs" / "synthetic", world / "navsim_logs" / "renamed", tmp_path / "np"
+    assert export_main(["--maps", str(world / "maps"), "--out", str(root), "--logs", str(logs),
+                        "--logs-out", str(relabelled)]) == 0
+    originals = sorted(logs.glob("*.pkl"))
+    assert [p.name for p in sorted(relabelled.glob("*.pkl"))] == [p.name for p in originals]
+    for path in originals:
+        before, after = pickle.loads(path.read_bytes()), pickle.loads((relabelled / path.name).read_bytes())
+        assert [NUPLAN_LOCATION_OF_TOWN[f["map_location"]] for f in before] == [f["map_location"] for f in after]
+        renamed = ("map_location", "roadblock_ids", "traffic_lights")
+        rest = [pickle.dumps({k: v for k, v in f.items() if k not in renamed}) for f in before]
+        assert rest == [pickle.dumps({k: v for k, v in f.items() if k not in renamed}) for f in after]
+        for a, b in zip(before, after):
+            fids = json.loads((root / b["map_location"] / "navsim-ext-synthetic" / "navsim_ext_ids.json").read_text())
+            assert b["traffic_lights"] == [(str(fids["fids"][LANE_CONNECTOR][c]), red) for c, red in a["traffic_lights"]]
+    scene_filter = SceneFilter(num_history_frames=4, num_future_frames=10, has_route=True)
+    scenes = {}
+    for folder, maps in ((logs, world / "maps"), (relabelled, root)):
+        monkeypatch.setenv("NUPLAN_MAPS_ROOT", str(maps))
+        clear_map_cache()
+        loader = SceneLoader(data_path=folder, original_sensor_path=None, scene_filter=scene_filter)
+        scenes[folder] = {t: loader.get_scene_from_token(t) for t in loader.tokens}
+    clear_map_cache()
+    assert scenes[logs].keys() == scenes[relabelled].keys()
+    from navsim_ext.pdm import pdm_score
+    from navsim_ext.pdm.caching import build_metric_cache
+
+    for token, scene in scenes[logs].items():
+        other = scenes[relabelled][token]
+        assert other.scene_metadata.map_name == NUPLAN_LOCATION_OF_TOWN[scene.scene_metadata.map_name]
+        ids = json.loads((root / other.scene_metadata.map_name / "navsim-ext-synthetic" / "navsim_ext_ids.json").read_text())
+        assert sorted(other.map_api.vector_map.lanes) == sorted(
+            str(f) for layer in (LANE, LANE_CONNECTOR) for f in ids["fids"][layer].values())
+        current = scene.frames[scene.scene_metadata.num_history_frames - 1]
+        assert other.frames[3].roadblock_ids == [str({**ids["fids"]["ROADBLOCK"], **ids["fids"]["ROADBLOCK_CONNECTOR"]}[i])
+                                                 for i in current.roadblock_ids]
+        # our scorer sees the same scene on the renumbered map: the human's row is identical
+        human = scene.get_future_trajectory(8).poses
+        ours, theirs = pdm_score(build_metric_cache(scene), human), pdm_score(build_metric_cache(other), human)
+        assert ours.keys() == theirs.keys()
+        for key in ours:
+            assert np.array_equal(np.asarray(ours[key]), np.asarray(theirs[key])), key
+    with pytest.raises(SystemExit, match="must differ from --logs"):
+        export_main(["--maps", str(world / "maps"), "--out", str(root), "--logs", str(logs), "--logs-out", str(logs)])
+    with pytest.raises(SystemExit, match="go together"):
+        export_main(["--maps", str(world / "maps"), "--out", str(root), "--logs", str(logs)])
+    used = {f["map_location"] for p in originals for f in pickle.loads(p.read_bytes())}
+    only = tmp_path / "only"  # a maps folder without the logs' towns
+    save_vector_map(build_town(sorted(set(NUPLAN_LOCATION_OF_TOWN) - used)[0]), str(only))
+    with pytest.raises(SystemExit, match="which is not exported"):
+        export_main(["--maps", str(only), "--out", str(tmp_path / "np2"), "--logs", str(logs),
+                     "--logs-out", str(tmp_path / "r2")])

@@ -12,10 +12,11 @@ synthetic towns the city whose UTM zone their coordinates lie in, other maps the
 hold (lane-to-lane links without a connector) is dropped and counted; see ``navsim_ext.maps.nuplan_export``.
 
 ``--logs DIR --logs-out DIR`` also writes copies of the log pickles of DIR with every frame's ``map_location``
-renamed to its nuPlan location, and the root gets our own map files under those names: a world that a real NAVSIM
-install (``OPENSCENE_DATA_ROOT``'s ``navsim_logs/<split>`` = the copies, ``NUPLAN_MAPS_ROOT`` = ``--out``) and
-this package's tools both read, on nuPlan's map API and on ours. Sensor blobs are not copied (paths are relative
-to the sensor root, which stays the same).
+renamed to its nuPlan location and the ids a frame holds (route ``roadblock_ids``, the connectors of
+``traffic_lights``) translated to the export's fids, and the root gets our own map files under those names and ids:
+a world that a real NAVSIM install (``OPENSCENE_DATA_ROOT``'s ``navsim_logs/<split>`` = the copies,
+``NUPLAN_MAPS_ROOT`` = ``--out``) and this package's tools both read, on nuPlan's map API and on ours. Sensor blobs
+are not copied (paths are relative to the sensor root, which stays the same).
 """
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ import pickle
 import sys
 from typing import Dict, List, Optional
 
-from navsim_ext.maps.nuplan_export import NUPLAN_LOCATIONS, NUPLAN_MAP_VERSION, default_assignment, export_nuplan_map_root
+from navsim_ext.maps.nuplan_export import (
+    NUPLAN_LOCATIONS, NUPLAN_MAP_VERSION, default_assignment, export_nuplan_map_root, renumbered,
+)
 from navsim_ext.maps.vector_map import read_vector_map, save_vector_map
 from navsim_ext.synthetic.layouts import NUPLAN_LOCATION_OF_TOWN
 
@@ -54,8 +57,23 @@ def parse_assignment(pairs: List[str], names: List[str]) -> Dict[str, str]:
     return out
 
 
-def relabel_logs(source: str, target: str, assignment: Dict[str, str]) -> int:
-    """Copy every ``*.pkl`` log of ``source`` into ``target`` with ``map_location`` renamed; returns the count."""
+def relabel_frame(frame: dict, location: str, fids: Dict[str, Dict[str, int]], where: str) -> None:
+    """Rename the frame's map and translate the ids it holds (route roadblocks, signalled connectors) to fids."""
+    blocks = {**fids["ROADBLOCK"], **fids["ROADBLOCK_CONNECTOR"]}
+    connectors = fids["LANE_CONNECTOR"]
+    try:
+        frame["roadblock_ids"] = [str(blocks[i]) for i in frame.get("roadblock_ids", [])]
+        frame["traffic_lights"] = [(str(connectors[c]), red) for c, red in frame.get("traffic_lights", [])]
+    except KeyError as err:
+        raise SystemExit(f"{where}: id {err} is not in map {frame['map_location']!r}") from None
+    frame["map_location"] = location
+
+
+def relabel_logs(source: str, target: str, assignment: Dict[str, str], fids: Dict[str, dict]) -> int:
+    """Copy every ``*.pkl`` log of ``source`` into ``target`` on nuPlan's names; returns the count.
+
+    ``fids`` is ``{our map name: {layer: {our id: fid}}}`` (the export's id map): each frame's ``map_location``
+    becomes its nuPlan location, and its ``roadblock_ids`` and ``traffic_lights`` the fids nuPlan's map knows."""
     if not os.path.isdir(source):
         raise SystemExit(f"--logs {source}: no such folder")
     if os.path.abspath(source) == os.path.abspath(target):
@@ -66,11 +84,12 @@ def relabel_logs(source: str, target: str, assignment: Dict[str, str]) -> int:
         with open(os.path.join(source, name), "rb") as handle:
             frames = pickle.load(handle)  # NAVSIM's log format: a list of frame dicts (our own writer's files)
         for k, frame in enumerate(frames):
+            where = f"{os.path.join(source, name)}: frame {k}"
             location = assignment.get(frame.get("map_location"))
             if location is None:
-                raise SystemExit(f"{os.path.join(source, name)}: frame {k} is on map {frame.get('map_location')!r}, "
-                                 f"which is not exported (maps: {sorted(assignment)})")
-            frame["map_location"] = location
+                raise SystemExit(f"{where} is on map {frame.get('map_location')!r}, which is not exported "
+                                 f"(maps: {sorted(assignment)})")
+            relabel_frame(frame, location, fids[frame["map_location"]], where)
         with open(os.path.join(target, name), "wb") as handle:
             pickle.dump(frames, handle)
     return len(names)
@@ -104,11 +123,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"wrote {os.path.join(args.out, NUPLAN_MAP_VERSION + '.json')} and {len(reports)} map.gpkg files; "
           f"export NUPLAN_MAPS_ROOT={os.path.abspath(args.out)}")
     if args.logs:
-        for name, location in assignment.items():  # our map files too, so our tools read the renamed logs
-            renamed = maps[name]
-            renamed.map_name = location
-            save_vector_map(renamed, args.out, compress=True)
-        count = relabel_logs(args.logs, args.logs_out, assignment)
+        for r in reports:  # our map files too, on nuPlan's names and fids, so our tools read the renamed logs
+            if r.source_map:
+                save_vector_map(renumbered(maps[r.source_map], r.location, r.fids), args.out, compress=True)
+        fids = {r.source_map: r.fids for r in reports if r.source_map}
+        count = relabel_logs(args.logs, args.logs_out, assignment, fids)
         print(f"wrote {count} logs with nuPlan location names to {args.logs_out}, and our maps as "
               f"{', '.join(sorted(assignment.values()))} in {args.out}")
     return 0

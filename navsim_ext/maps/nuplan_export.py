@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Dict, Iterable, List, Mapping, Optional
 
 from shapely.geometry import LineString, Polygon
@@ -60,6 +60,7 @@ class ExportReport:
     path: str
     rows: Dict[str, int] = field(default_factory=dict)
     dropped_lane_to_lane_links: int = 0
+    fids: Dict[str, Dict[str, int]] = field(default_factory=dict)  # {layer: {our id: nuPlan fid}}
 
 
 def integer_fids(ids: Iterable[str]) -> Dict[str, int]:
@@ -179,7 +180,44 @@ def export_location(vmap: Optional[VectorMap], root: str, location: str, version
     with open(os.path.join(folder, IDS_FILE), "w", encoding="utf-8") as f:
         json.dump({"source_map": vmap.map_name if vmap else None, "fids": fids}, f, indent=1, sort_keys=True)
     return ExportReport(location, vmap.map_name if vmap else None, path,
-                        {t.name: len(t.rows) for t in tables}, dropped)
+                        {t.name: len(t.rows) for t in tables}, dropped, fids)
+
+
+def renumbered(vmap: VectorMap, map_name: str, fids: Mapping[str, Mapping[str, int]]) -> VectorMap:
+    """``vmap`` named ``map_name`` with every lane, roadblock and area id replaced by its fid (as a string), so our
+    tools read logs relabelled for nuPlan (ids as nuPlan's map API gives them). Drops ``metadata.sites`` (the
+    generator's own ids); ValueError if two objects of one of our tables would share a fid."""
+    tables = {"lanes": {**fids[LANE], **fids[LANE_CONNECTOR]},
+              "roadblocks": {**fids[ROADBLOCK], **fids[ROADBLOCK_CONNECTOR]},
+              "areas": {k: v for layer in (INTERSECTION, CROSSWALK, WALKWAYS, CARPARK_AREA, STOP_LINE)
+                        for k, v in fids[layer].items()}}
+    for table, ids in tables.items():
+        if len(set(ids.values())) != len(ids):
+            raise ValueError(f"{vmap.map_name}: two {table} of different layers share a fid; give them unique "
+                             "numeric suffixes to renumber the map")
+
+    def new(table: str, old: Optional[str]) -> Optional[str]:
+        return None if old is None else str(tables[table][old])
+
+    lanes = {new("lanes", l.id): replace(
+        l, id=new("lanes", l.id), roadblock_id=new("roadblocks", l.roadblock_id),
+        successor_ids=[new("lanes", i) for i in l.successor_ids], predecessor_ids=[new("lanes", i) for i in l.predecessor_ids],
+        left_neighbor_id=new("lanes", l.left_neighbor_id), right_neighbor_id=new("lanes", l.right_neighbor_id),
+        stop_line_id=new("areas", l.stop_line_id)) for l in vmap.lanes.values()}
+    blocks = {new("roadblocks", r.id): replace(
+        r, id=new("roadblocks", r.id), lane_ids=[new("lanes", i) for i in r.lane_ids],
+        successor_ids=[new("roadblocks", i) for i in r.successor_ids],
+        predecessor_ids=[new("roadblocks", i) for i in r.predecessor_ids],
+        intersection_id=new("areas", r.intersection_id)) for r in vmap.roadblocks.values()}
+    areas = {new("areas", a.id): replace(a, id=new("areas", a.id), lane_ids=[new("lanes", i) for i in a.lane_ids])
+             for a in vmap.areas.values()}
+    lights = {t.id: replace(t, lane_connector_ids=[new("lanes", i) for i in t.lane_connector_ids])
+              for t in vmap.traffic_lights.values()}
+    metadata = {k: v for k, v in vmap.metadata.items() if k != "sites"}
+    metadata["renumbered_from"] = vmap.map_name
+    out = VectorMap(map_name, lanes, blocks, areas, lights, metadata)
+    out.validate(f"{vmap.map_name} renumbered as {map_name}")
+    return out
 
 
 def default_assignment(map_names: Iterable[str]) -> Dict[str, str]:
