@@ -2,8 +2,8 @@
 
 GeoPackage 1.2 is an SQLite file with three bookkeeping tables (``gpkg_spatial_ref_sys``, ``gpkg_contents``,
 ``gpkg_geometry_columns``) and one table per layer whose geometry column holds a GeoPackage binary: an 8-byte
-header ("GP", version, flags, srs id), an optional envelope, then the geometry's WKB (OGC GeoPackage 1.2.1, §2.1
-and §2.1.3). That is all nuPlan's map reader (pyogrio / GDAL) needs, so exporting a map needs no GIS stack; reading
+header ("GP", version, flags, srs id), an optional envelope, then the geometry's WKB (OGC GeoPackage 1.2.1,
+"GeoPackage Binary"). That is all nuPlan's map reader (pyogrio / GDAL) needs, so exporting a map needs no GIS stack; reading
 one back is :func:`read_gpkg_layer`. No spatial index is written (readers that want one build it).
 """
 from __future__ import annotations
