@@ -45,7 +45,9 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from code_version import code_version, repository_commit  # noqa: E402
 
-from navsim_ext.maps.nuplan_export import NUPLAN_MAP_VERSION, export_nuplan_map_root  # noqa: E402
+from navsim_ext.maps.nuplan_export import (  # noqa: E402
+    JOINT_BLOCK, JOINT_CONNECTOR, NUPLAN_MAP_VERSION, export_nuplan_map_root,
+)
 from navsim_ext.maps.queries import VectorMapAPI  # noqa: E402
 from navsim_ext.maps.vector_map import CARPARK_AREA, INTERSECTION, LANE, LANE_CONNECTOR, ROADBLOCK  # noqa: E402
 from navsim_ext.synthetic.layouts import MAP_NAMES, NUPLAN_LOCATION_OF_TOWN, build_town  # noqa: E402
@@ -102,13 +104,15 @@ def compare_rasters(ours, theirs, poses) -> dict:
 def compare_proximal(ours, theirs, poses, fids, layer_enum, point_cls) -> dict:
     out = {name: {"poses": 0, "same_ids": 0} for name in OBJECT_LAYERS}
     layers = [layer_enum[n] for n in OBJECT_LAYERS]
+    # the export's joint connectors have no counterpart in our map: left out of nuPlan's sets
+    joints = {str(f) for key in (JOINT_CONNECTOR, JOINT_BLOCK) for f in fids[key].values()}
     for pose in poses:
         mine = ours.get_proximal_map_objects(pose[:2], PROXIMAL_RADIUS, OBJECT_LAYERS)
         found = theirs.get_proximal_map_objects(point_cls(float(pose[0]), float(pose[1])), PROXIMAL_RADIUS, layers)
         for name, layer in zip(OBJECT_LAYERS, layers):
             expected = {str(fids[name][o.id]) for o in mine[name]}
             out[name]["poses"] += 1
-            out[name]["same_ids"] += int(expected == {o.id for o in found[layer]})
+            out[name]["same_ids"] += int(expected == {o.id for o in found[layer]} - joints)
     return out
 
 
@@ -120,13 +124,28 @@ def _vertex_distance(a, b) -> float:
 def compare_objects(vmap, theirs, fids, layer_enum) -> dict:
     """Largest geometric differences and counts of attribute mismatches over every object of the map."""
     get = theirs.get_map_object
-    polygon_diff, line_diff, mismatches, dropped = 0.0, 0.0, [], 0
+    polygon_diff, line_diff, mismatches = 0.0, 0.0, []
     lit = {c for light in vmap.traffic_lights.values() for c in light.lane_connector_ids}
+    joint_out, joint_in = {}, {}  # our lane id -> the joint connectors' fids leaving / entering it
+    for key, fid in fids[JOINT_CONNECTOR].items():
+        a, b = key.split(">")
+        joint_out.setdefault(a, set()).add(str(fid))
+        joint_in.setdefault(b, set()).add(str(fid))
+        obj, lane = get(str(fid), layer_enum.LANE_CONNECTOR), vmap.lanes[a]
+        line_diff = max(line_diff, _vertex_distance(obj.baseline_path.linestring.coords, lane.centerline[-2:]))
+        ends = ([e.id for e in obj.incoming_edges], [e.id for e in obj.outgoing_edges])
+        parent = obj.parent
+        if ends != ([str(fids[LANE][a])], [str(fids[LANE][b])]) or not obj.polygon.within(lane.polygon.buffer(1e-6)) \
+                or ([e.id for e in parent.incoming_edges], [e.id for e in parent.outgoing_edges]) != (
+                    [str(fids[ROADBLOCK][lane.roadblock_id])], [str(fids[ROADBLOCK][vmap.lanes[b].roadblock_id])]):
+            mismatches.append(f"joint {key}: edges {ends}")
     for lane in vmap.lanes.values():
         layer = lane.layer
         obj = get(str(fids[layer][lane.id]), layer_enum[layer])
         polygon_diff = max(polygon_diff, obj.polygon.symmetric_difference(lane.polygon).area)
-        line_diff = max(line_diff, _vertex_distance(obj.baseline_path.linestring.coords, lane.centerline),
+        # a lane followed by a joint connector hands its last segment to it (its baseline ends a vertex early)
+        centerline = lane.centerline[:-1] if lane.id in joint_out else lane.centerline
+        line_diff = max(line_diff, _vertex_distance(obj.baseline_path.linestring.coords, centerline),
                         _vertex_distance(obj.left_boundary.linestring.coords, lane.left_boundary),
                         _vertex_distance(obj.right_boundary.linestring.coords, lane.right_boundary))
         if obj.speed_limit_mps != lane.speed_limit_mps:
@@ -139,10 +158,11 @@ def compare_objects(vmap, theirs, fids, layer_enum) -> dict:
             block = vmap.roadblocks[lane.roadblock_id]
             if obj.index != block.lane_ids.index(lane.id):
                 mismatches.append(f"{lane.id}: lane index {obj.index}")
-            dropped += sum(vmap.lanes[s].layer == LANE for s in lane.successor_ids)
             want_out = {str(fids[LANE_CONNECTOR][s]) for s in lane.successor_ids if vmap.lanes[s].layer == LANE_CONNECTOR}
             want_in = {str(fids[LANE_CONNECTOR][p]) for p in lane.predecessor_ids
                        if vmap.lanes[p].layer == LANE_CONNECTOR}
+            want_out |= joint_out.get(lane.id, set())
+            want_in |= joint_in.get(lane.id, set())
         else:
             want_in = {str(fids[LANE][p]) for p in lane.predecessor_ids}
             want_out = {str(fids[LANE][s]) for s in lane.successor_ids}
@@ -168,9 +188,9 @@ def compare_objects(vmap, theirs, fids, layer_enum) -> dict:
         obj = get(str(fids[area.layer][area.id]), layer_enum[area.layer])
         polygon_diff = max(polygon_diff, obj.polygon.symmetric_difference(area.shape).area)
     return {"objects": len(vmap.lanes) + len(vmap.roadblocks) + len(vmap.areas),
+            "joint_connectors": len(fids[JOINT_CONNECTOR]), "joint_roadblock_connectors": len(fids[JOINT_BLOCK]),
             "max_polygon_symmetric_difference_m2": polygon_diff, "max_line_vertex_distance_m": line_diff,
-            "attribute_mismatches": len(mismatches), "mismatch_examples": mismatches[:10],
-            "lane_to_lane_links_dropped": dropped}
+            "attribute_mismatches": len(mismatches), "mismatch_examples": mismatches[:10]}
 
 
 def compare_drivable(vmap, theirs, poses, layer_enum, point_cls, points_per_pose: int = 25) -> dict:

@@ -105,7 +105,8 @@ def test_export_writes_nuplans_tables_with_the_maps_topology(tmp_path, town):
     columns, rows = read_gpkg_layer(path, "lane_connectors")
     table = {r[0]: dict(zip(columns, r)) for r in rows}
     lit = {c for light in town.traffic_lights.values() for c in light.lane_connector_ids}
-    assert lit and len(table) == len(connectors)
+    joints = [(l, town.lanes[s]) for l in lanes for s in l.successor_ids if town.lanes[s].layer == LANE]
+    assert lit and joints and len(table) == len(connectors) + len(joints)
     for c in connectors:
         row = table[fids[LANE_CONNECTOR][c.id]]
         assert row["exit_lane_fid"] == fids[LANE][c.predecessor_ids[0]]  # nuPlan: the lane it leaves
@@ -115,14 +116,29 @@ def test_export_writes_nuplans_tables_with_the_maps_topology(tmp_path, town):
         assert row["traffic_light_stop_line_fids"] == expected_stop
         assert np.allclose(row["geom"].coords, c.centerline)
     columns, rows = read_gpkg_layer(path, "baseline_paths")
-    assert sum(r[columns.index("lane_fid")] is not None for r in rows) == len(lanes)
-    assert sum(r[columns.index("lane_connector_fid")] is not None for r in rows) == len(connectors)
+    baseline = {("lane", r[2]) if r[2] is not None else ("connector", r[3]): r[1] for r in rows}
+    assert len(baseline) == len(rows) == len(lanes) + len(connectors) + len(joints)
+    # a joint: the leading lane's last centre-line segment becomes a connector from it into its successor
+    _, group_rows = read_gpkg_layer(path, "lane_group_connectors")
+    groups = {r[0]: r[2:4] for r in group_rows}
+    _, polygon_rows = read_gpkg_layer(path, "gen_lane_connectors_scaled_width_polygons")
+    polygon = {r[0]: r[1] for r in polygon_rows}
+    for a, b in joints:
+        joint = fids["JOINT_CONNECTOR"][f"{a.id}>{b.id}"]
+        row = table[joint]
+        assert (row["exit_lane_fid"], row["entry_lane_fid"]) == (fids[LANE][a.id], fids[LANE][b.id])
+        assert groups[row["lane_group_connector_fid"]] == (fids["ROADBLOCK"][a.roadblock_id],
+                                                           fids["ROADBLOCK"][b.roadblock_id])
+        assert np.allclose(baseline["connector", joint].coords, a.centerline[-2:])
+        assert np.allclose(baseline["lane", fids[LANE][a.id]].coords, a.centerline[:-1])
+        assert polygon[joint].within(a.polygon.buffer(1e-6))  # inside the lane, whose polygon stays whole
+    assert min(fids["JOINT_CONNECTOR"].values()) > max(f for layer in (LANE, LANE_CONNECTOR, "ROADBLOCK",
+                                                                      ROADBLOCK_CONNECTOR) for f in fids[layer].values())
     columns, rows = read_gpkg_layer(path, "stop_polygons")
     types = {r[0]: r[2] for r in rows}
     for area in (a for a in town.areas.values() if a.layer == STOP_LINE):
         assert types[fids[STOP_LINE][area.id]] == (2 if set(area.lane_ids) & lit else 1)
-    direct = sum(town.lanes[s].layer == LANE for l in lanes for s in l.successor_ids)
-    assert direct > 0 and report.dropped_lane_to_lane_links == direct
+    assert report.joint_connectors == len(joints) and report.dropped_lane_to_lane_links == 0
     assert read_gpkg_layer(path, "meta")[1][0][1:] == ("projectedCoordSystem", "EPSG:32617")
     empty = next(r for r in reports if r.location == "us-ma-boston")
     assert empty.source_map is None and set(empty.rows.values()) == {0}

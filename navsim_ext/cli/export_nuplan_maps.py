@@ -8,8 +8,9 @@ Example::
 
 nuPlan knows four locations and NAVSIM asserts a scene's map name is one of them, so each map takes one: the
 synthetic towns the city whose UTM zone their coordinates lie in, other maps the locations in sorted order, or
-``--assign NAME=LOCATION``. Locations left over get empty maps (nuPlan opens all four). What nuPlan's tables cannot
-hold (lane-to-lane links without a connector) is dropped and counted; see ``navsim_ext.maps.nuplan_export``.
+``--assign NAME=LOCATION``. Locations left over get empty maps (nuPlan opens all four). A lane followed directly by a
+lane, which nuPlan's graph cannot hold, becomes a joint connector over that lane's last segment (the rare joint that
+cannot be cut so is dropped and counted); see ``navsim_ext.maps.nuplan_export``.
 
 ``--logs DIR --logs-out DIR`` also writes copies of the log pickles of DIR with every frame's ``map_location``
 renamed to its nuPlan location and the ids a frame holds (route ``roadblock_ids``, the connectors of
@@ -115,11 +116,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         reports = export_nuplan_map_root(maps, args.out, assignment, version=args.version)
     except ValueError as err:
         raise SystemExit(f"export to {args.out}: {err}") from None
-    print(f"{'location':28s} {'source map':16s} {'lanes':>6s} {'connectors':>10s} {'areas':>6s} {'dropped links':>13s}")
+    print(f"{'location':28s} {'source map':16s} {'lanes':>6s} {'connectors':>10s} {'joints':>6s} {'areas':>6s} "
+          f"{'dropped links':>13s}")
     for r in reports:
         areas = sum(r.rows[t] for t in ("intersections", "crosswalks", "walkways", "carpark_areas", "stop_polygons"))
         print(f"{r.location:28s} {r.source_map or '(empty)':16s} {r.rows['lanes_polygons']:6d} "
-              f"{r.rows['lane_connectors']:10d} {areas:6d} {r.dropped_lane_to_lane_links:13d}")
+              f"{r.rows['lane_connectors'] - r.joint_connectors:10d} {r.joint_connectors:6d} {areas:6d} "
+              f"{r.dropped_lane_to_lane_links:13d}")
     print(f"wrote {os.path.join(args.out, NUPLAN_MAP_VERSION + '.json')} and {len(reports)} map.gpkg files; "
           f"export NUPLAN_MAPS_ROOT={os.path.abspath(args.out)}")
     if args.logs:

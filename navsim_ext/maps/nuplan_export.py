@@ -7,22 +7,24 @@ as nuplan-devkit's ``nuplan_map`` package reads them):
 | nuPlan table | from | columns besides fid and geometry |
 |---|---|---|
 | ``lanes_polygons`` | LANE polygons | lane_fid, lane_group_fid, lane_index (0 = left-most), left/right_boundary_fid, speed_limit_mps |
-| ``lane_connectors`` | LANE_CONNECTOR baselines | exit_lane_fid (from), entry_lane_fid (into), lane_group_connector_fid, speed_limit_mps, traffic_light_stop_line_fids |
+| ``lane_connectors`` | LANE_CONNECTOR baselines, and the joints (below) | exit_lane_fid (from), entry_lane_fid (into), lane_group_connector_fid, speed_limit_mps, traffic_light_stop_line_fids |
 | ``gen_lane_connectors_scaled_width_polygons`` | LANE_CONNECTOR polygons | lane_connector_fid, left/right_boundary_fid |
 | ``baseline_paths`` / ``boundaries`` | centre lines / each lane's two edges | lane_fid or lane_connector_fid / - |
 | ``lane_groups_polygons``, ``road_segments`` | ROADBLOCK polygons | - |
-| ``lane_group_connectors`` | ROADBLOCK_CONNECTOR polygons | from_lane_group_fid, to_lane_group_fid, intersection_fid |
+| ``lane_group_connectors`` | ROADBLOCK_CONNECTOR polygons, and the joints' groups | from_lane_group_fid, to_lane_group_fid, intersection_fid |
 | ``intersections``, ``crosswalks``, ``walkways``, ``carpark_areas`` | the areas | - |
 | ``stop_polygons`` | STOP_LINE | stop_polygon_type_fid (2 traffic light, 1 stop sign) |
 | ``generic_drivable_areas`` | (none: empty) | - |
 | ``meta`` (attributes) | | key, value: ``projectedCoordSystem`` |
 
-What nuPlan cannot hold is dropped and counted in the :class:`ExportReport`: a LANE followed directly by a LANE
-(nuPlan's lane graph has a connector between any two lanes; our generator cuts a road into consecutive roadblocks
-that touch). So the export serves geometry (BEV targets, drivable area, polygons and baselines); routing across
-those cuts on nuPlan's API needs connectors the source map does not have. Ids become integer fids: the number at
-the end of our ids where those are unique within a table (``lane_00002`` -> 2), else 1..n in sorted order; the map
-``<location>/<version>/navsim_ext_ids.json`` records every pair.
+nuPlan's lane graph has a connector between any two lanes; our generator cuts a road into consecutive roadblocks
+that touch, a LANE followed directly by a LANE. Each such joint becomes a **joint connector** over the leading
+lane's last centre-line segment (that lane's baseline ends one vertex earlier; its polygon stays whole, so every
+polygon layer is unchanged), grouped per pair of roadblocks into a joint roadblock connector, so nuPlan's route
+following (PDM-Closed's centre line) runs on; a joint that cannot be cut so (fewer than 3 centre-line points,
+boundaries of another length) is dropped and counted in the :class:`ExportReport`. Ids become integer fids: the
+number at the end of our ids where those are unique within a table (``lane_00002`` -> 2), else 1..n in sorted order;
+joints get fids above every other; ``<location>/<version>/navsim_ext_ids.json`` records every pair.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from typing import Dict, Iterable, List, Mapping, Optional
 
 from shapely.geometry import LineString, Polygon
+from shapely.ops import unary_union
 
 from navsim_ext.maps.gpkg_writer import Layer, SpatialReference, utm_north, write_gpkg
 from navsim_ext.maps.vector_map import (
@@ -47,6 +50,7 @@ NUPLAN_UTM_ZONES = {"sg-one-north": 48, "us-ma-boston": 19, "us-nv-las-vegas-str
 NUPLAN_MAP_VERSION = "nuplan-maps-v1.0"  # the version NAVSIM asks GPKGMapsDB for
 STOP_TRAFFIC_LIGHT, STOP_SIGN = 2, 1  # nuPlan StopLineType values
 IDS_FILE = "navsim_ext_ids.json"
+JOINT_CONNECTOR, JOINT_BLOCK = "JOINT_CONNECTOR", "JOINT_ROADBLOCK_CONNECTOR"  # fid-map keys: "<lane>><lane>", "<rb>><rb>"
 _AREA_TABLES = ((INTERSECTION, "intersections"), (CROSSWALK, "crosswalks"), (WALKWAYS, "walkways"),
                 (CARPARK_AREA, "carpark_areas"))
 
@@ -60,6 +64,7 @@ class ExportReport:
     path: str
     rows: Dict[str, int] = field(default_factory=dict)
     dropped_lane_to_lane_links: int = 0
+    joint_connectors: int = 0
     fids: Dict[str, Dict[str, int]] = field(default_factory=dict)  # {layer: {our id: nuPlan fid}}
 
 
@@ -78,6 +83,26 @@ def _polygon(geometry, what: str):
     return geometry
 
 
+def _joints(vmap: Optional[VectorMap], lanes, fids: Dict[str, Dict[str, int]]):
+    """The lane-to-lane links that become joint connectors ``[(lane, successor)]``, their fids and those of one joint
+    roadblock connector per pair of roadblocks (all above every fid in use), and how many links had to be dropped."""
+    used = max([f for table in fids.values() for f in table.values()], default=0)
+    joints, dropped = [], 0
+    for lane in sorted(lanes, key=lambda l: fids[LANE][l.id]):
+        for successor in (vmap.lanes[i] for i in lane.successor_ids):
+            if successor.layer != LANE:
+                continue
+            if len(lane.centerline) >= 3 and len(lane.left_boundary) == len(lane.centerline) == len(lane.right_boundary):
+                joints.append((lane, successor))
+            else:
+                dropped += 1
+    joint_fids = {f"{a.id}>{b.id}": used + 1 + k for k, (a, b) in enumerate(joints)}
+    used += len(joints)
+    pairs = sorted({(a.roadblock_id, b.roadblock_id) for a, b in joints})
+    block_fids = {f"{ra}>{rb}": used + 1 + k for k, (ra, rb) in enumerate(pairs)}
+    return joints, joint_fids, block_fids, dropped
+
+
 def _tables_for(vmap: Optional[VectorMap]):
     """The nuPlan tables of ``vmap`` (all empty for None), the fid maps and the dropped-link count."""
     lanes = [l for l in (vmap.lanes.values() if vmap else []) if l.layer == LANE]
@@ -91,6 +116,8 @@ def _tables_for(vmap: Optional[VectorMap]):
     for layer in (INTERSECTION, CROSSWALK, WALKWAYS, CARPARK_AREA, STOP_LINE):
         fids[layer] = integer_fids(a.id for a in areas if a.layer == layer)
     lit = {c for light in (vmap.traffic_lights.values() if vmap else []) for c in light.lane_connector_ids}
+    joints, fids[JOINT_CONNECTOR], fids[JOINT_BLOCK], dropped = _joints(vmap, lanes, fids)
+    cut = {a.id for a, _ in joints}  # lanes whose baseline ends a vertex early: their last segment is a joint's
 
     boundaries = Layer("boundaries", [], geometry_type="LINESTRING")
     baselines = Layer("baseline_paths", [("lane_fid", int), ("lane_connector_fid", int)], geometry_type="LINESTRING")
@@ -101,18 +128,16 @@ def _tables_for(vmap: Optional[VectorMap]):
             boundaries.rows.append((len(boundaries.rows) + 1, LineString(line)))
         is_lane = lane.layer == LANE
         own = fids[lane.layer][lane.id]
-        baselines.rows.append((len(baselines.rows) + 1, lane.baseline_path, own if is_lane else None,
-                               None if is_lane else own))
+        path = LineString(lane.centerline[:-1]) if lane.id in cut else lane.baseline_path
+        baselines.rows.append((len(baselines.rows) + 1, path, own if is_lane else None, None if is_lane else own))
 
     lane_columns = [("lane_fid", int), ("lane_group_fid", int), ("lane_index", int), ("left_boundary_fid", int),
                     ("right_boundary_fid", int), ("speed_limit_mps", float)]
     lane_table = Layer("lanes_polygons", lane_columns, geometry_type="GEOMETRY")
-    dropped = 0
     for lane in lanes:
         block = vmap.roadblocks[lane.roadblock_id]
         if block.layer != ROADBLOCK:
             raise ValueError(f"{vmap.map_name}: lane {lane.id} sits in {block.id}, which is no ROADBLOCK")
-        dropped += sum(vmap.lanes[s].layer == LANE for s in lane.successor_ids)
         lane_table.rows.append((fids[LANE][lane.id], _polygon(lane.polygon, f"{vmap.map_name}: lane {lane.id}"),
                                 fids[LANE][lane.id], fids[ROADBLOCK][block.id], block.lane_ids.index(lane.id),
                                 boundary_of[lane.id, "left"], boundary_of[lane.id, "right"], lane.speed_limit_mps))
@@ -134,6 +159,19 @@ def _tables_for(vmap: Optional[VectorMap]):
                                      c.speed_limit_mps, stop))
         connector_polygons.rows.append((own, _polygon(c.polygon, f"{vmap.map_name}: lane connector {c.id}"), own,
                                         boundary_of[c.id, "left"], boundary_of[c.id, "right"]))
+    joint_shapes: Dict[str, list] = {}
+    for a, b in joints:
+        own, group = fids[JOINT_CONNECTOR][f"{a.id}>{b.id}"], fids[JOINT_BLOCK][f"{a.roadblock_id}>{b.roadblock_id}"]
+        sides = []
+        for line in (a.left_boundary[-2:], a.right_boundary[-2:]):
+            boundaries.rows.append((len(boundaries.rows) + 1, LineString(line)))
+            sides.append(len(boundaries.rows))
+        baselines.rows.append((len(baselines.rows) + 1, LineString(a.centerline[-2:]), None, own))
+        connector_table.rows.append((own, LineString(a.centerline[-2:]), fids[LANE][a.id], fids[LANE][b.id], group,
+                                     a.speed_limit_mps, ""))
+        shape = Polygon(list(a.left_boundary[-2:]) + list(a.right_boundary[-2:][::-1])).buffer(0)
+        connector_polygons.rows.append((own, _polygon(shape, f"{vmap.map_name}: joint {a.id} -> {b.id}"), own, *sides))
+        joint_shapes.setdefault(f"{a.roadblock_id}>{b.roadblock_id}", []).append(shape)
 
     groups = Layer("lane_groups_polygons", [], geometry_type="GEOMETRY")
     segments = Layer("road_segments", [], geometry_type="GEOMETRY")
@@ -152,6 +190,10 @@ def _tables_for(vmap: Optional[VectorMap]):
                                       _polygon(block.shape, f"{vmap.map_name}: roadblock connector {block.id}"),
                                       fids[ROADBLOCK][block.predecessor_ids[0]],
                                       fids[ROADBLOCK][block.successor_ids[0]], crossing))
+    for key, shapes in sorted(joint_shapes.items()):
+        ra, rb = key.split(">")
+        group_connectors.rows.append((fids[JOINT_BLOCK][key], unary_union(shapes), fids[ROADBLOCK][ra],
+                                      fids[ROADBLOCK][rb], None))
 
     area_tables = []
     for layer, table in _AREA_TABLES:
@@ -165,13 +207,13 @@ def _tables_for(vmap: Optional[VectorMap]):
     generic = Layer("generic_drivable_areas", [], geometry_type="GEOMETRY")
     tables = [lane_table, connector_table, connector_polygons, baselines, boundaries, groups, segments,
               group_connectors, *area_tables, stops, generic]
-    return tables, fids, dropped
+    return tables, fids, dropped, len(joints)
 
 
 def export_location(vmap: Optional[VectorMap], root: str, location: str, version: str,
                     srs: SpatialReference) -> ExportReport:
     """Write ``<root>/<location>/<version>/map.gpkg`` (empty tables for ``vmap=None``) and its id file."""
-    tables, fids, dropped = _tables_for(vmap)
+    tables, fids, dropped, joint_count = _tables_for(vmap)
     meta = Layer("meta", [("key", str), ("value", str)])
     meta.rows = [(1, None, "projectedCoordSystem", f"{srs.organization}:{srs.code}"),
                  (2, None, "navsim_ext_source_map", vmap.map_name if vmap else "")]
@@ -180,7 +222,7 @@ def export_location(vmap: Optional[VectorMap], root: str, location: str, version
     with open(os.path.join(folder, IDS_FILE), "w", encoding="utf-8") as f:
         json.dump({"source_map": vmap.map_name if vmap else None, "fids": fids}, f, indent=1, sort_keys=True)
     return ExportReport(location, vmap.map_name if vmap else None, path,
-                        {t.name: len(t.rows) for t in tables}, dropped, fids)
+                        {t.name: len(t.rows) for t in tables}, dropped, joint_count, fids)
 
 
 def renumbered(vmap: VectorMap, map_name: str, fids: Mapping[str, Mapping[str, int]]) -> VectorMap:
