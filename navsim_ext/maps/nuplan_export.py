@@ -103,8 +103,27 @@ def _joints(vmap: Optional[VectorMap], lanes, fids: Dict[str, Dict[str, int]]):
     return joints, joint_fids, block_fids, dropped
 
 
+def _add_joint_rows(vmap, joints, fids, boundaries, baselines, connector_table, connector_polygons) -> dict:
+    """Append each joint connector's boundaries, baseline, connector row and polygon (the leading lane's last
+    segment); returns ``{(roadblock, next roadblock): [polygons]}`` for the joint roadblock connectors."""
+    shapes: Dict[tuple, list] = {}
+    for a, b in joints:
+        own, group = fids[JOINT_CONNECTOR][f"{a.id}>{b.id}"], fids[JOINT_BLOCK][f"{a.roadblock_id}>{b.roadblock_id}"]
+        sides = []
+        for line in (a.left_boundary[-2:], a.right_boundary[-2:]):
+            boundaries.rows.append((len(boundaries.rows) + 1, LineString(line)))
+            sides.append(len(boundaries.rows))
+        baselines.rows.append((len(baselines.rows) + 1, LineString(a.centerline[-2:]), None, own))
+        connector_table.rows.append((own, LineString(a.centerline[-2:]), fids[LANE][a.id], fids[LANE][b.id], group,
+                                     a.speed_limit_mps, ""))
+        shape = Polygon(list(a.left_boundary[-2:]) + list(a.right_boundary[-2:][::-1])).buffer(0)
+        connector_polygons.rows.append((own, _polygon(shape, f"{vmap.map_name}: joint {a.id} -> {b.id}"), own, *sides))
+        shapes.setdefault((a.roadblock_id, b.roadblock_id), []).append(shape)
+    return shapes
+
+
 def _tables_for(vmap: Optional[VectorMap]):
-    """The nuPlan tables of ``vmap`` (all empty for None), the fid maps and the dropped-link count."""
+    """The nuPlan tables of ``vmap`` (all empty for None), the fid maps, the dropped-link and the joint count."""
     lanes = [l for l in (vmap.lanes.values() if vmap else []) if l.layer == LANE]
     connectors = [l for l in (vmap.lanes.values() if vmap else []) if l.layer == LANE_CONNECTOR]
     blocks = [r for r in (vmap.roadblocks.values() if vmap else []) if r.layer == ROADBLOCK]
@@ -159,19 +178,7 @@ def _tables_for(vmap: Optional[VectorMap]):
                                      c.speed_limit_mps, stop))
         connector_polygons.rows.append((own, _polygon(c.polygon, f"{vmap.map_name}: lane connector {c.id}"), own,
                                         boundary_of[c.id, "left"], boundary_of[c.id, "right"]))
-    joint_shapes: Dict[str, list] = {}
-    for a, b in joints:
-        own, group = fids[JOINT_CONNECTOR][f"{a.id}>{b.id}"], fids[JOINT_BLOCK][f"{a.roadblock_id}>{b.roadblock_id}"]
-        sides = []
-        for line in (a.left_boundary[-2:], a.right_boundary[-2:]):
-            boundaries.rows.append((len(boundaries.rows) + 1, LineString(line)))
-            sides.append(len(boundaries.rows))
-        baselines.rows.append((len(baselines.rows) + 1, LineString(a.centerline[-2:]), None, own))
-        connector_table.rows.append((own, LineString(a.centerline[-2:]), fids[LANE][a.id], fids[LANE][b.id], group,
-                                     a.speed_limit_mps, ""))
-        shape = Polygon(list(a.left_boundary[-2:]) + list(a.right_boundary[-2:][::-1])).buffer(0)
-        connector_polygons.rows.append((own, _polygon(shape, f"{vmap.map_name}: joint {a.id} -> {b.id}"), own, *sides))
-        joint_shapes.setdefault(f"{a.roadblock_id}>{b.roadblock_id}", []).append(shape)
+    joint_shapes = _add_joint_rows(vmap, joints, fids, boundaries, baselines, connector_table, connector_polygons)
 
     groups = Layer("lane_groups_polygons", [], geometry_type="GEOMETRY")
     segments = Layer("road_segments", [], geometry_type="GEOMETRY")
@@ -190,9 +197,8 @@ def _tables_for(vmap: Optional[VectorMap]):
                                       _polygon(block.shape, f"{vmap.map_name}: roadblock connector {block.id}"),
                                       fids[ROADBLOCK][block.predecessor_ids[0]],
                                       fids[ROADBLOCK][block.successor_ids[0]], crossing))
-    for key, shapes in sorted(joint_shapes.items()):
-        ra, rb = key.split(">")
-        group_connectors.rows.append((fids[JOINT_BLOCK][key], unary_union(shapes), fids[ROADBLOCK][ra],
+    for (ra, rb), shapes in sorted(joint_shapes.items()):
+        group_connectors.rows.append((fids[JOINT_BLOCK][f"{ra}>{rb}"], unary_union(shapes), fids[ROADBLOCK][ra],
                                       fids[ROADBLOCK][rb], None))
 
     area_tables = []
