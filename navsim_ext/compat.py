@@ -144,8 +144,10 @@ def scene_loader_class(map_root: Optional[str] = None) -> Any:
     """
     if not HAVE_NAVSIM:
         return SceneLoader
+    from navsim_ext.common.map_api import is_nuplan_map_root
+
     root = map_root if map_root is not None else os.environ.get("NUPLAN_MAPS_ROOT")
-    if not root or os.path.isfile(os.path.join(root, "nuplan-maps-v1.0.json")):
+    if not root or is_nuplan_map_root(root):
         return SceneLoader
     from navsim_ext.common.loader import SceneLoader as OwnSceneLoader
 

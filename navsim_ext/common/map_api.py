@@ -21,9 +21,13 @@ NUPLAN_MAP_LOCATIONS = ("us-nv-las-vegas-strip", "us-pa-pittsburgh-hazelwood", "
 _why_unavailable: dict = {}
 
 
+def is_nuplan_map_root(map_root: Optional[str]) -> bool:
+    """Whether ``map_root`` holds nuPlan's ``nuplan-maps-v1.0.json`` (what ``GPKGMapsDB`` reads first)."""
+    return bool(map_root) and os.path.isfile(os.path.join(map_root, NUPLAN_MAP_VERSION + ".json"))
+
+
 def _nuplan_map(map_root: str, map_name: str) -> Optional[Any]:
-    # GPKGMapsDB reads <root>/<version>.json first: its presence is what makes a folder a nuPlan map root
-    if map_name not in NUPLAN_MAP_LOCATIONS or not os.path.isfile(os.path.join(map_root, NUPLAN_MAP_VERSION + ".json")):
+    if map_name not in NUPLAN_MAP_LOCATIONS or not is_nuplan_map_root(map_root):
         return None
     try:
         from nuplan.common.maps.nuplan_map.map_factory import get_maps_api

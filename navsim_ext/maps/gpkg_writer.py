@@ -12,7 +12,7 @@ import os
 import sqlite3
 import struct
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import shapely
 
