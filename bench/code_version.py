@@ -5,7 +5,9 @@ an archive has no ``.git``, so ``git archive`` writes the commit into :data:`ARC
 ``export-subst`` attribute in ``.gitattributes``). In a checkout the placeholder stays and git is asked instead."""
 from __future__ import annotations
 
+import io
 import subprocess
+import tarfile
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -44,3 +46,16 @@ def repository_commit(path: Path) -> Optional[str]:
         if done.returncode == 0:
             return done.stdout.strip()
     return None
+
+
+def source_folder(path: Path, package: str, scratch: Path) -> Path:
+    """A folder holding ``package`` of another repository: the checkout itself, or the package archived from a bare
+    git directory into ``scratch/<package>_src``."""
+    if (path / package / "__init__.py").exists():
+        return path
+    blob = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD", package], check=True,
+                          capture_output=True).stdout
+    target = scratch / f"{package}_src"
+    target.mkdir(parents=True, exist_ok=True)
+    tarfile.open(fileobj=io.BytesIO(blob)).extractall(target)
+    return target

@@ -25,14 +25,12 @@ PATH is a checkout (a folder holding ``navsim/`` or ``nuplan/``) or a bare git d
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import pickle
 import platform
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -42,19 +40,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "bench"))
 
-from code_version import code_version, repository_commit  # noqa: E402
-
-
-def source_folder(path: Path, package: str, scratch: Path) -> Path:
-    """A folder holding ``package``: the checkout itself, or the package archived from a bare git directory."""
-    if (path / package / "__init__.py").exists():
-        return path
-    blob = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD", package], check=True,
-                          capture_output=True).stdout
-    target = scratch / f"{package}_src"
-    target.mkdir(parents=True, exist_ok=True)
-    tarfile.open(fileobj=io.BytesIO(blob)).extractall(target)
-    return target
+from code_version import code_version, repository_commit, source_folder  # noqa: E402
 
 
 def run(command, env, log: Path) -> int:
@@ -103,12 +89,10 @@ SUBSCORES = ("no_at_fault_collisions", "drivable_area_compliance", "driving_dire
 
 
 def read_rows(csv_path: Path) -> dict:
-    """``{token: {column: float}}`` of a NAVSIM-style score CSV (the summary row dropped)."""
-    import csv
+    """``{token: {column: float}}`` of the valid tokens of a NAVSIM-style score CSV (``read_token_table``)."""
+    from navsim_ext.evaluation.compare import read_token_table
 
-    with open(csv_path) as handle:
-        return {r["token"]: {k: float(r[k]) if r[k] not in ("", "nan") else float("nan") for k in SUBSCORES}
-                for r in csv.DictReader(handle) if r["token"] != "average_all_frames" and r["valid"] == "True"}
+    return read_token_table(csv_path, SUBSCORES)[1]
 
 
 def agreement(ours: dict, theirs: dict) -> dict:

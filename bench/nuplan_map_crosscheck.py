@@ -25,13 +25,10 @@ PATH is a nuplan-devkit checkout or a bare git directory (then ``git archive HEA
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import platform
-import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -43,7 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from code_version import code_version, repository_commit  # noqa: E402
+from code_version import code_version, repository_commit, source_folder  # noqa: E402
 
 from navsim_ext.maps.nuplan_export import (  # noqa: E402
     JOINT_BLOCK, JOINT_CONNECTOR, NUPLAN_MAP_VERSION, export_nuplan_map_root,
@@ -58,16 +55,6 @@ OBJECT_LAYERS = ("LANE", "LANE_CONNECTOR", "ROADBLOCK", "ROADBLOCK_CONNECTOR", "
 BEV_FRAME = (128, 256)  # PIEConfig's bev_semantic_height x bev_semantic_width
 BEV_RADII = (32.0, 64.0)
 PROXIMAL_RADIUS = 30.0
-
-
-def nuplan_source(path: Path, scratch: Path) -> Path:
-    """A folder holding the ``nuplan`` package: the checkout itself, or ``nuplan/`` archived from a bare git dir."""
-    if (path / "nuplan" / "__init__.py").exists():
-        return path
-    blob = subprocess.run(["git", "--git-dir", str(path), "archive", "HEAD", "nuplan"], check=True,
-                          capture_output=True).stdout
-    tarfile.open(fileobj=io.BytesIO(blob)).extractall(scratch)
-    return scratch
 
 
 def poses_along_lanes(vmap, limit: int) -> np.ndarray:
@@ -218,7 +205,7 @@ def main() -> None:
     args = parser.parse_args()
     started = time.time()
     with tempfile.TemporaryDirectory() as scratch:
-        sys.path.insert(0, str(nuplan_source(args.nuplan, Path(scratch) / "src")))
+        sys.path.insert(0, str(source_folder(args.nuplan, "nuplan", Path(scratch))))
         os.environ.setdefault("NUPLAN_DATA_STORE", "local")
         try:
             import pyogrio

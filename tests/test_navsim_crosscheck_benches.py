@@ -56,14 +56,14 @@ def test_sources_are_a_checkout_or_archived_from_a_bare_repository(tmp_path):
     checkout = tmp_path / "checkout"
     (checkout / "nuplan").mkdir(parents=True)
     (checkout / "nuplan" / "__init__.py").write_text("VERSION = 'stand-in'\n")
-    assert maps.nuplan_source(checkout, tmp_path / "scratch") == checkout
+    assert install.source_folder(checkout, "nuplan", tmp_path / "scratch") == checkout
     git = ["git", "-c", "user.email=t@example.org", "-c", "user.name=t"]
     subprocess.run([*git, "init", "-q", str(checkout)], check=True)
     subprocess.run([*git, "-C", str(checkout), "add", "."], check=True)
     subprocess.run([*git, "-C", str(checkout), "commit", "-qm", "stand-in"], check=True)
     bare = tmp_path / "bare.git"
     subprocess.run(["git", "clone", "-q", "--bare", str(checkout), str(bare)], check=True)
-    extracted = maps.nuplan_source(bare, tmp_path / "scratch")
+    extracted = install.source_folder(bare, "nuplan", tmp_path / "scratch")
     assert (extracted / "nuplan" / "__init__.py").read_text() == "VERSION = 'stand-in'\n"
     assert install.source_folder(bare, "nuplan", tmp_path / "w") == tmp_path / "w" / "nuplan_src"
     commit = subprocess.run(["git", "--git-dir", str(bare), "rev-parse", "HEAD"], capture_output=True, text=True).stdout

@@ -58,10 +58,9 @@ def parse_assignment(pairs: List[str], names: List[str]) -> Dict[str, str]:
     return out
 
 
-def relabel_frame(frame: dict, location: str, fids: Dict[str, Dict[str, int]], where: str) -> None:
-    """Rename the frame's map and translate the ids it holds (route roadblocks, signalled connectors) to fids."""
-    blocks = {**fids["ROADBLOCK"], **fids["ROADBLOCK_CONNECTOR"]}
-    connectors = fids["LANE_CONNECTOR"]
+def relabel_frame(frame: dict, location: str, blocks: Dict[str, int], connectors: Dict[str, int], where: str) -> None:
+    """Rename the frame's map and translate the ids it holds to fids: route roadblocks (``blocks``: roadblocks and
+    roadblock connectors) and signalled connectors (``connectors``)."""
     try:
         frame["roadblock_ids"] = [str(blocks[i]) for i in frame.get("roadblock_ids", [])]
         frame["traffic_lights"] = [(str(connectors[c]), red) for c, red in frame.get("traffic_lights", [])]
@@ -80,6 +79,7 @@ def relabel_logs(source: str, target: str, assignment: Dict[str, str], fids: Dic
     if os.path.abspath(source) == os.path.abspath(target):
         raise SystemExit(f"--logs-out {target}: must differ from --logs (the originals are kept)")
     os.makedirs(target, exist_ok=True)
+    tables = {name: ({**f["ROADBLOCK"], **f["ROADBLOCK_CONNECTOR"]}, f["LANE_CONNECTOR"]) for name, f in fids.items()}
     names = sorted(f for f in os.listdir(source) if f.endswith(".pkl"))
     for name in names:
         with open(os.path.join(source, name), "rb") as handle:
@@ -90,7 +90,7 @@ def relabel_logs(source: str, target: str, assignment: Dict[str, str], fids: Dic
             if location is None:
                 raise SystemExit(f"{where} is on map {frame.get('map_location')!r}, which is not exported "
                                  f"(maps: {sorted(assignment)})")
-            relabel_frame(frame, location, fids[frame["map_location"]], where)
+            relabel_frame(frame, location, *tables[frame["map_location"]], where)
         with open(os.path.join(target, name), "wb") as handle:
             pickle.dump(frames, handle)
     return len(names)
